@@ -1,0 +1,1 @@
+"""The ``gsg`` command line. One module per subcommand; see main.py for how they are found."""

@@ -1,0 +1,210 @@
+"""The plugin registry: loads ``gsg`` entry points through pluggy and indexes specs by kind/name."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.metadata as md
+import logging
+import traceback
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import pluggy
+
+from gsg_core import hookspecs
+from gsg_core.errors import ConfigError, PluginLoadError, PluginUnavailableError
+
+log = logging.getLogger(__name__)
+
+ENTRY_POINT_GROUP = "gsg"
+KINDS = tuple(hookspecs.REGISTRATION_HOOKS)
+BUILTIN_DISTRIBUTION = "gsg"
+
+
+@dataclass(frozen=True)
+class Availability:
+    """Whether a plugin can run here; ``reason`` says why not."""
+
+    ok: bool
+    reason: str = ""
+
+
+def always_available() -> Availability:
+    return Availability(True)
+
+
+def requires_modules(*modules: str, extra: str | None = None) -> Callable[[], Availability]:
+    """An ``available()`` probe that checks ``modules`` import; the reason names the pip extra."""
+
+    def probe() -> Availability:
+        import importlib
+
+        for m in modules:
+            try:
+                importlib.import_module(m)
+            except Exception as exc:  # ImportError, or a binary that fails to load (libusb, CUDA)
+                hint = f" (pip install 'gsg[{extra}]')" if extra else ""
+                return Availability(False, f"cannot import {m}: {type(exc).__name__}: {exc}{hint}")
+        return Availability(True)
+
+    return probe
+
+
+@dataclass(frozen=True)
+class PluginSpec:
+    """A registration: what a plugin is and how to build it."""
+
+    name: str
+    """Unique name within its kind; what ``type:`` selects in a config."""
+    kind: str
+    """One of source, detector, segmenter, embedder, renderer, llm."""
+    config_cls: type
+    """Dataclass of the plugin's options (all fields need defaults or are required keys)."""
+    factory: Callable[[Any], Any]
+    """Builds the component from an instance of ``config_cls``."""
+    description: str
+    """One line for ``gsg plugins``."""
+    available: Callable[[], Availability] = always_available
+    """Probe: can this plugin run here, and if not, why."""
+
+
+@dataclass(frozen=True)
+class LoadedSpec:
+    spec: PluginSpec
+    entry_point: str
+    distribution: str
+
+
+@dataclass(frozen=True)
+class BrokenEntryPoint:
+    entry_point: str
+    distribution: str
+    error: str
+
+
+def _validate_spec(spec: Any, kind: str, where: str) -> PluginSpec:
+    if not isinstance(spec, PluginSpec):
+        raise PluginLoadError(f"{where}: returned {type(spec).__name__}, expected PluginSpec")
+    if spec.kind != kind:
+        raise PluginLoadError(f"{where}: spec '{spec.name}' has kind '{spec.kind}', expected '{kind}'")
+    if not spec.name or not isinstance(spec.name, str) or not spec.name.replace("_", "").isalnum():
+        raise PluginLoadError(f"{where}: bad plugin name {spec.name!r} (letters, digits, _)")
+    if not dataclasses.is_dataclass(spec.config_cls):
+        raise PluginLoadError(f"{where}: spec '{spec.name}': config_cls must be a dataclass")
+    if not callable(spec.factory) or not callable(spec.available):
+        raise PluginLoadError(f"{where}: spec '{spec.name}': factory and available must be callable")
+    if not spec.description:
+        raise PluginLoadError(f"{where}: spec '{spec.name}': description is empty")
+    return spec
+
+
+class Registry:
+    """All plugins found, by kind and name."""
+
+    def __init__(self) -> None:
+        self.pm = pluggy.PluginManager("gsg")
+        self.pm.add_hookspecs(hookspecs)
+        self._specs: dict[str, dict[str, LoadedSpec]] = {k: {} for k in KINDS}
+        self.broken: list[BrokenEntryPoint] = []
+
+    # -- loading -----------------------------------------------------------------------------
+    @classmethod
+    def load(cls, entry_points: Iterable[md.EntryPoint] | None = None) -> Registry:
+        """Load every entry point of group ``gsg``.
+
+        A built-in entry point that fails, a duplicate name, or a bad spec raises PluginLoadError.
+        A third-party entry point that fails to import is recorded in ``broken`` and logged as a
+        warning; it only becomes an error if a run selects a name that is then missing.
+        """
+        reg = cls()
+        eps = list(md.entry_points(group=ENTRY_POINT_GROUP) if entry_points is None else entry_points)
+        for ep in sorted(eps, key=lambda e: (e.dist.name if e.dist else "", e.name)):
+            dist = ep.dist.name if ep.dist is not None else "?"
+            where = f"entry point '{ep.name} = {ep.value}' (distribution {dist})"
+            try:
+                module = ep.load()
+            except Exception as exc:
+                msg = f"{type(exc).__name__}: {exc}"
+                if dist == BUILTIN_DISTRIBUTION:
+                    raise PluginLoadError(f"{where} failed to import: {msg}") from exc
+                log.warning("plugin %s failed to import and is skipped: %s", where, msg)
+                log.debug("%s", traceback.format_exc())
+                reg.broken.append(BrokenEntryPoint(ep.name, dist, msg))
+                continue
+            reg.register_module(module, ep.name, dist)
+        try:
+            reg.pm.check_pending()
+        except pluggy.PluginValidationError as exc:
+            raise PluginLoadError(f"plugin {exc.plugin!r}: {exc}") from exc
+        return reg
+
+    def register_module(self, module: Any, entry_point: str, dist: str) -> None:
+        """Register one plugin module (or object) and collect the specs it returns."""
+        where = f"entry point '{entry_point}' (distribution {dist})"
+        if self.pm.is_registered(module):
+            return
+        try:
+            self.pm.register(module, name=f"{dist}:{entry_point}")
+        except (pluggy.PluginValidationError, ValueError) as exc:
+            raise PluginLoadError(f"{where}: {exc}") from exc
+        others = [p for p in self.pm.get_plugins() if p is not module]
+        for kind, hook_name in hookspecs.REGISTRATION_HOOKS.items():
+            caller = self.pm.subset_hook_caller(hook_name, remove_plugins=others)
+            try:
+                results = caller()
+            except Exception as exc:
+                raise PluginLoadError(f"{where}: {hook_name} raised {type(exc).__name__}: {exc}") from exc
+            for specs in results:
+                for spec in specs or []:
+                    spec = _validate_spec(spec, kind, f"{where} {hook_name}")
+                    if spec.name in self._specs[kind]:
+                        prev = self._specs[kind][spec.name]
+                        raise PluginLoadError(
+                            f"duplicate {kind} plugin '{spec.name}': registered by {where} and by "
+                            f"entry point '{prev.entry_point}' (distribution {prev.distribution})"
+                        )
+                    self._specs[kind][spec.name] = LoadedSpec(spec, entry_point, dist)
+
+    # -- lookup ------------------------------------------------------------------------------
+    def all(self) -> list[LoadedSpec]:
+        return [ls for k in KINDS for _, ls in sorted(self._specs[k].items())]
+
+    def names(self, kind: str) -> list[str]:
+        return sorted(self._specs[kind])
+
+    def get(self, kind: str, name: str, *, where: str = "") -> PluginSpec:
+        """The spec of ``kind`` called ``name``; ConfigError listing the known names otherwise."""
+        if kind not in self._specs:
+            raise ConfigError(f"unknown plugin kind '{kind}'; kinds: {', '.join(KINDS)}")
+        if name not in self._specs[kind]:
+            loc = f"{where}: " if where else ""
+            msg = f"{loc}unknown {kind} plugin '{name}'; known: {', '.join(self.names(kind)) or '(none)'}"
+            if self.broken:
+                failed = "; ".join(f"{b.entry_point} ({b.distribution}): {b.error}" for b in self.broken)
+                raise PluginLoadError(f"{msg}. Entry points that failed to load: {failed}")
+            raise ConfigError(msg)
+        return self._specs[kind][name].spec
+
+    def create(self, kind: str, name: str, config: Any) -> Any:
+        """Build the component; PluginUnavailableError with the probe's reason if it cannot run."""
+        spec = self.get(kind, name)
+        avail = spec.available()
+        if not avail.ok:
+            raise PluginUnavailableError(f"{kind} plugin '{name}' is not available here: {avail.reason}")
+        return spec.factory(config)
+
+    def hook(self):
+        """The pluggy hook relay, for the run-phase hooks (``registry.hook().gsg_frame_done(...)``)."""
+        return self.pm.hook
+
+
+_default: Registry | None = None
+
+
+def default_registry() -> Registry:
+    """The registry of the installed entry points, loaded once per process."""
+    global _default
+    if _default is None:
+        _default = Registry.load()
+    return _default
