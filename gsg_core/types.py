@@ -113,6 +113,8 @@ class Frame:
     pose_source: PoseSource = PoseSource.NONE
     gt_pose: np.ndarray | None = None
     instance_ids: np.ndarray | None = None
+    instance_labels: dict[int, str] | None = None
+    """Label of each ground-truth id in ``instance_ids`` (for the oracle detector)."""
     name: str = ""
     """Where it came from (file path or topic), for error messages."""
 
