@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Create .venv and install gsg with every extra (tests included).
+# torch: installed first, unpinned, so pip picks the newest build it may use. On this project's
+# development machines pip is capped at torch 2.14.1 / torchvision 0.29.1 (a CUDA build that runs on
+# the CPU, read from local disk); set GSG_TORCH to choose another, e.g.
+#   GSG_TORCH="torch torchvision --index-url https://download.pytorch.org/whl/cpu" ./scripts/setup.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+  "$PY" -m venv .venv
+fi
+# shellcheck disable=SC2086
+.venv/bin/python -m pip install -q ${GSG_TORCH:-torch torchvision}
+.venv/bin/python -m pip install -q -e ".[all]"
+.venv/bin/python -c "import torch, gsg_core; print('gsg', gsg_core.__version__, 'with torch', torch.__version__)" >&2

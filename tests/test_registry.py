@@ -1,0 +1,155 @@
+"""Plugin registry: entry-point discovery, spec validation, error naming, availability."""
+
+from __future__ import annotations
+
+import importlib.metadata as md
+import json
+import subprocess
+import sys
+import types
+from dataclasses import dataclass
+
+import pytest
+from plugin_env import THIRDPARTY, env_with_paths, thirdparty_site, write_dist_info
+
+from gsg_core import hookimpl
+from gsg_core.errors import ConfigError, PluginLoadError, PluginUnavailableError
+from gsg_core.registry import Availability, PluginSpec, Registry
+
+
+@dataclass
+class Cfg:
+    """Test options."""
+
+    k: int = 1
+    """A number."""
+
+
+def _module(name: str, **hooks) -> types.ModuleType:
+    mod = types.ModuleType(name)
+    for hook_name, fn in hooks.items():
+        setattr(mod, hook_name, hookimpl(fn))
+    return mod
+
+
+def _spec(name="thing", kind="detector", **kw) -> PluginSpec:
+    return PluginSpec(name, kind, kw.pop("config_cls", Cfg), kw.pop("factory", lambda c: ("made", c.k)),
+                      kw.pop("description", "a test plugin"), **kw)
+
+
+def test_builtin_plugins_are_found_through_entry_points():
+    reg = Registry.load()
+    entry = {ls.spec.name: ls for ls in reg.all() if ls.spec.kind == "detector"}
+    assert "none" in entry
+    assert entry["none"].distribution == "gsg"
+    assert entry["none"].entry_point == "detectors"
+
+
+def test_register_create_and_unknown_name_lists_known():
+    reg = Registry()
+    reg.register_module(_module("m1", gsg_register_detectors=lambda: [_spec("a"), _spec("b")]), "m1", "dist1")
+    assert reg.names("detector") == ["a", "b"]
+    assert reg.create("detector", "a", Cfg(k=7)) == ("made", 7)
+    with pytest.raises(ConfigError, match=r"unknown detector plugin 'zzz'; known: a, b"):
+        reg.get("detector", "zzz")
+
+
+def test_duplicate_name_names_both_entry_points():
+    reg = Registry()
+    reg.register_module(_module("m1", gsg_register_detectors=lambda: [_spec("a")]), "first", "dist1")
+    with pytest.raises(PluginLoadError, match=r"duplicate detector plugin 'a'.*second.*first"):
+        reg.register_module(_module("m2", gsg_register_detectors=lambda: [_spec("a")]), "second", "dist2")
+
+
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (lambda: [_spec(kind="renderer")], "has kind 'renderer', expected 'detector'"),
+        (lambda: ["not a spec"], "expected PluginSpec"),
+        (lambda: [_spec(config_cls=dict)], "config_cls must be a dataclass"),
+        (lambda: [_spec(name="bad name!")], "bad plugin name"),
+        (lambda: [_spec(description="")], "description is empty"),
+    ],
+)
+def test_bad_specs_raise_plugin_load_error_naming_entry_point(bad, match):
+    reg = Registry()
+    with pytest.raises(PluginLoadError, match=match) as exc:
+        reg.register_module(_module("m", gsg_register_detectors=bad), "myplugin", "mydist")
+    assert "myplugin" in str(exc.value) and "mydist" in str(exc.value)
+
+
+def test_hook_that_raises_is_named():
+    def boom():
+        raise RuntimeError("kaboom")
+
+    reg = Registry()
+    with pytest.raises(PluginLoadError, match=r"'myplugin'.*gsg_register_detectors raised RuntimeError: kaboom"):
+        reg.register_module(_module("m", gsg_register_detectors=boom), "myplugin", "mydist")
+
+
+def test_unavailable_plugin_says_why():
+    reg = Registry()
+    spec = _spec("gpuonly", available=lambda: Availability(False, "CUDA is not available"))
+    reg.register_module(_module("m", gsg_register_detectors=lambda: [spec]), "m", "d")
+    with pytest.raises(PluginUnavailableError, match="not available here: CUDA is not available"):
+        reg.create("detector", "gpuonly", Cfg())
+
+
+def _load_from(site, monkeypatch) -> Registry:
+    monkeypatch.syspath_prepend(str(site))
+    eps = [ep for dist in md.distributions(path=[str(site)]) for ep in dist.entry_points if ep.group == "gsg"]
+    return Registry.load(entry_points=eps)
+
+
+def test_misspelled_hook_fails_loudly(tmp_path, monkeypatch):
+    pkg = tmp_path / "typo_plugin.py"
+    pkg.write_text(
+        "from gsg_core import hookimpl\n"
+        "@hookimpl\n"
+        "def gsg_register_detector():\n"  # missing 's'
+        "    return []\n"
+    )
+    write_dist_info(tmp_path, "typo-plugin", {"typo": "typo_plugin"})
+    with pytest.raises(PluginLoadError, match="gsg_register_detector"):
+        _load_from(tmp_path, monkeypatch)
+
+
+def test_broken_third_party_plugin_warns_and_is_named_when_selected(tmp_path, monkeypatch, caplog):
+    (tmp_path / "broken_plugin.py").write_text("raise ImportError('needs libfoo.so')\n")
+    write_dist_info(tmp_path, "broken-plugin", {"broken": "broken_plugin"})
+    reg = _load_from(tmp_path, monkeypatch)
+    assert [b.entry_point for b in reg.broken] == ["broken"]
+    assert "broken-plugin" in caplog.text and "needs libfoo.so" in caplog.text
+    with pytest.raises(PluginLoadError, match=r"unknown detector plugin 'foo'.*broken \(broken-plugin\).*libfoo"):
+        reg.get("detector", "foo")
+
+
+def test_thirdparty_plugin_is_discovered_and_used(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(THIRDPARTY))
+    reg = _load_from(thirdparty_site(tmp_path), monkeypatch)
+    ls = {x.spec.name: x for x in reg.all()}["example_red"]
+    assert ls.distribution == "gsg-example-detector"
+    import numpy as np
+
+    from gsg_core.types import Camera, Frame
+
+    rgb = np.zeros((20, 30, 3), np.uint8)
+    rgb[5:10, 8:20] = (220, 30, 30)
+    frame = Frame(0, 0.0, rgb, np.ones((20, 30), np.float32), Camera(20, 20, 15, 10, 30, 20))
+    det = reg.create("detector", "example_red", ls.spec.config_cls())
+    (d,) = det.detect(frame)
+    assert d.box.tolist() == [8, 5, 20, 10] and d.mask.sum() == 60
+
+
+def test_gsg_plugins_json_lists_builtin_and_thirdparty(tmp_path):
+    thirdparty_site(tmp_path)
+    out = subprocess.run(
+        [sys.executable, "-m", "gsg_core.cli.main", "plugins", "--json"],
+        capture_output=True, text=True, env=env_with_paths(tmp_path, THIRDPARTY), check=True,
+    )
+    rows = json.loads(out.stdout)["plugins"]
+    by = {(r["kind"], r["name"]): r for r in rows}
+    assert by[("detector", "example_red")]["distribution"] == "gsg-example-detector"
+    assert by[("detector", "none")]["distribution"] == "gsg"
+    assert all(isinstance(r["available"], bool) for r in rows)
+    assert all(r["available"] or r["reason"] for r in rows)
