@@ -6,18 +6,18 @@ import numpy as np
 import pytest
 import torch
 from gsg_plugins.renderers.torch_reference import render
-
-from gsg_core.gaussians import Gaussians
-from gsg_core.geometry import se3_exp
-from gsg_core.registry import default_registry
-from gsg_core.rendering import ALL_OUTPUTS
-from tests.render_reference import (
+from render_reference import (
     brute_force_render,
     compare,
     random_pose,
     random_scene,
     small_camera,
 )
+
+from gsg_core.gaussians import Gaussians
+from gsg_core.geometry import se3_exp
+from gsg_core.registry import default_registry
+from gsg_core.rendering import ALL_OUTPUTS
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
