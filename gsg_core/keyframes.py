@@ -1,0 +1,128 @@
+"""Keyframes: stored views that the mapping optimisation revisits, and their selection.
+
+A keyframe is added every n-th mapped frame. For each new frame, the m keyframes to optimise with
+are chosen by overlap with the current view and recency: the most recent keyframe always (it holds
+the freshest geometry near the current one), the other m - 1 by decreasing overlap, where overlap =
+fraction of the current frame's back-projected depth points (a subsampled grid) that land inside
+the keyframe's image in front of its camera. Keyframes with no overlap are never chosen.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gsg_core.errors import ShapeError
+from gsg_core.types import Camera
+
+
+@dataclass
+class Keyframe:
+    """One stored view.
+
+    rgb:        [H,W,3] uint8
+    depth:      [H,W] float32 metres, 0 = invalid
+    pose:       [4,4] float64 camera-to-world
+    object_ids: [H,W] int32 target instance image: the map object id of the detection covering
+                each pixel (0 = background), painted into the instance-feature target
+    """
+
+    index: int
+    rgb: np.ndarray
+    depth: np.ndarray
+    pose: np.ndarray
+    object_ids: np.ndarray
+    camera: Camera
+
+
+def backproject_grid(
+    depth: np.ndarray, camera: Camera, pose: np.ndarray, step: int = 8
+) -> np.ndarray:
+    """[M,3] world points of every ``step``-th pixel with valid depth."""
+    v, u = np.mgrid[0 : depth.shape[0] : step, 0 : depth.shape[1] : step]
+    z = depth[v, u]
+    ok = z > 0
+    u, v, z = u[ok] + 0.5, v[ok] + 0.5, z[ok].astype(np.float64)
+    pc = np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], -1)
+    return pc @ pose[:3, :3].T + pose[:3, 3]
+
+
+def overlap(points_w: np.ndarray, kf: Keyframe) -> float:
+    """Fraction of ``points_w`` [M,3] that project inside ``kf``'s image, in front of it."""
+    if len(points_w) == 0:
+        return 0.0
+    R, t = kf.pose[:3, :3], kf.pose[:3, 3]
+    pc = (points_w - t) @ R  # world -> camera: R^T (p - t)
+    z = pc[:, 2]
+    front = z > 1e-6
+    zs = np.where(front, z, 1.0)
+    u = kf.camera.fx * pc[:, 0] / zs + kf.camera.cx
+    v = kf.camera.fy * pc[:, 1] / zs + kf.camera.cy
+    inside = front & (u >= 0) & (u < kf.camera.width) & (v >= 0) & (v < kf.camera.height)
+    return float(inside.mean())
+
+
+def select_keyframes(
+    keyframes: list[Keyframe], depth: np.ndarray, camera: Camera, pose: np.ndarray, m: int
+) -> list[Keyframe]:
+    """Up to ``m`` keyframes for the current view (rule in the module docstring)."""
+    if m <= 0 or not keyframes:
+        return []
+    if depth.shape != (camera.height, camera.width):
+        raise ShapeError(f"select_keyframes: depth {depth.shape} does not match the camera")
+    pts = backproject_grid(depth, camera, pose)
+    chosen = [keyframes[-1]]
+    scored = [(overlap(pts, kf), -i, kf) for i, kf in enumerate(keyframes[:-1])]
+    scored = [s for s in scored if s[0] > 0]
+    scored.sort(key=lambda s: (s[0], s[1]), reverse=True)
+    chosen += [kf for _, _, kf in scored[: m - 1]]
+    return chosen
+
+
+def keyframes_to_arrays(keyframes: list[Keyframe]) -> dict[str, np.ndarray]:
+    """Stack keyframes (one camera) into arrays for an .npz file."""
+    if not keyframes:
+        return {}
+    cam = keyframes[0].camera
+    return {
+        "index": np.array([k.index for k in keyframes], dtype=np.int64),
+        "rgb": np.stack([k.rgb for k in keyframes]).astype(np.uint8),
+        "depth": np.stack([k.depth for k in keyframes]).astype(np.float32),
+        "pose": np.stack([k.pose for k in keyframes]).astype(np.float64),
+        "object_ids": np.stack([k.object_ids for k in keyframes]).astype(np.int32),
+        "camera": np.array(
+            [cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height], dtype=np.float64
+        ),
+    }
+
+
+def keyframes_from_arrays(
+    arrays: dict[str, np.ndarray], where: str = "keyframes"
+) -> list[Keyframe]:
+    """Inverse of :func:`keyframes_to_arrays`; ShapeError naming ``where`` on inconsistent arrays."""
+    if not arrays:
+        return []
+    need = ("index", "rgb", "depth", "pose", "object_ids", "camera")
+    missing = [k for k in need if k not in arrays]
+    if missing:
+        raise ShapeError(f"{where}: arrays missing: {', '.join(missing)}")
+    fx, fy, cx, cy, w, h = (float(x) for x in arrays["camera"])
+    cam = Camera(fx, fy, cx, cy, int(w), int(h))
+    k = len(arrays["index"])
+    shapes = {"rgb": (k, cam.height, cam.width, 3), "depth": (k, cam.height, cam.width),
+              "pose": (k, 4, 4), "object_ids": (k, cam.height, cam.width)}  # fmt: skip
+    for name, shape in shapes.items():
+        if arrays[name].shape != shape:
+            raise ShapeError(f"{where}: {name} has shape {arrays[name].shape}, expected {shape}")
+    return [
+        Keyframe(
+            int(arrays["index"][i]),
+            arrays["rgb"][i],
+            arrays["depth"][i],
+            arrays["pose"][i],
+            arrays["object_ids"][i],
+            cam,
+        )  # fmt: skip
+        for i in range(k)
+    ]

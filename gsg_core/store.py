@@ -1,0 +1,305 @@
+"""Map format v1 on disk (docs/map-format.md): save atomically, load with checks.
+
+    MAP/manifest.json         format name, version, frames seen, source, resolved config, counts
+    MAP/gaussians.ply         one vertex per Gaussian (gsg_core.ply)
+    MAP/objects.json          list of objects in id order
+    MAP/object_features.npy   [n_objects, D] float32, same order
+    MAP/scene_graph.json      node-link graph, or null when none was built
+    MAP/keyframes.npz         optional: the mapper's keyframes, so that ``gsg run --resume`` picks
+                              up where it stopped (not needed to use the map)
+
+A save builds the whole directory beside MAP and swaps it in (gsg_core.atomic.atomic_replace_dir),
+so a crash or SIGKILL at any moment leaves the previous complete map (or the new one) in place.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gsg_core import __version__
+from gsg_core.atomic import atomic_replace_dir, recover_dir
+from gsg_core.errors import MapFormatError, ShapeError
+from gsg_core.gaussians import Gaussians, MapObject, ObjectTable, object_extents
+from gsg_core.keyframes import Keyframe, keyframes_from_arrays, keyframes_to_arrays
+from gsg_core.ply import read_ply, write_ply
+
+FORMAT_NAME = "gsg-map"
+FORMAT_VERSION = 1
+
+MANIFEST = "manifest.json"
+GAUSSIANS = "gaussians.ply"
+OBJECTS = "objects.json"
+FEATURES = "object_features.npy"
+GRAPH = "scene_graph.json"
+KEYFRAMES = "keyframes.npz"
+REQUIRED_FILES = (MANIFEST, GAUSSIANS, OBJECTS, FEATURES, GRAPH)
+
+
+@dataclass
+class MapManifest:
+    """Contents of manifest.json."""
+
+    frames_seen: int
+    """Frames of the source consumed so far (mapped or held out); resume starts after them."""
+    n_gaussians: int
+    """Vertices in gaussians.ply."""
+    n_objects: int
+    """Entries in objects.json and rows of object_features.npy."""
+    feature_dim: int
+    """Columns of object_features.npy."""
+    next_object_id: int
+    """The id the next new object gets (ids are never reused)."""
+    source: dict[str, Any] = field(default_factory=dict)
+    """The source section of the config (type and options) the map was built from."""
+    config: dict[str, Any] = field(default_factory=dict)
+    """The whole resolved run config as plain data."""
+    stats: dict[str, Any] = field(default_factory=dict)
+    """Run statistics (seconds per frame, frames mapped, ...), informational."""
+    format: str = FORMAT_NAME
+    version: int = FORMAT_VERSION
+    gsg_version: str = __version__
+    created: str = ""
+    """UTC time of the save, ISO 8601."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": self.format, "version": self.version, "gsg_version": self.gsg_version,
+            "created": self.created, "frames_seen": self.frames_seen,
+            "n_gaussians": self.n_gaussians, "n_objects": self.n_objects,
+            "feature_dim": self.feature_dim, "next_object_id": self.next_object_id,
+            "source": self.source, "config": self.config, "stats": self.stats,
+        }  # fmt: skip
+
+
+@dataclass
+class SavedMap:
+    """A map as loaded from disk."""
+
+    gaussians: Gaussians
+    objects: ObjectTable
+    graph: dict | None
+    """The scene graph in networkx node-link form, or None."""
+    manifest: MapManifest
+    keyframes: list[Keyframe] = field(default_factory=list)
+    """Only filled by ``load_map(..., keyframes=True)``."""
+    path: Path | None = None
+
+
+def _finite_list(a: np.ndarray) -> list[float] | None:
+    vals = [float(x) for x in np.asarray(a).reshape(-1)]
+    return None if any(not math.isfinite(v) for v in vals) else vals
+
+
+def object_records(gaussians: Gaussians, objects: ObjectTable) -> list[dict[str, Any]]:
+    """objects.json entries, in id order (centre and box from the object's Gaussians)."""
+    recs = []
+    for oid in objects.ids():
+        o = objects[oid]
+        center, lo, hi, n = object_extents(gaussians, oid)
+        recs.append({
+            "id": int(oid), "label": o.label, "name": o.name,
+            "labels": {str(k): int(v) for k, v in o.label_counts.items()},
+            "category": o.category, "n_obs": int(o.n_obs), "n_gaussians": int(n),
+            "center": _finite_list(center), "bbox_min": _finite_list(lo), "bbox_max": _finite_list(hi),
+        })  # fmt: skip
+    return recs
+
+
+def save_map(
+    path: str | Path,
+    gaussians: Gaussians,
+    objects: ObjectTable,
+    *,
+    frames_seen: int,
+    graph: dict | None = None,
+    config: dict[str, Any] | None = None,
+    keyframes: list[Keyframe] | None = None,
+    stats: dict[str, Any] | None = None,
+) -> Path:
+    """Write map format v1 at ``path`` atomically (replacing an existing map there).
+
+    ``config`` is the resolved run config as plain data (``config_to_dict``); its ``source``
+    section is copied into the manifest. Returns ``path``.
+    """
+    path = Path(path)
+    config = config or {}
+    recs = object_records(gaussians, objects)
+    feats = objects.feature_matrix()
+    if feats.ndim != 2 or feats.shape[0] != len(recs):
+        raise ShapeError(f"object features {feats.shape} do not match {len(recs)} objects")
+    manifest = MapManifest(
+        frames_seen=int(frames_seen),
+        n_gaussians=len(gaussians),
+        n_objects=len(recs),
+        feature_dim=int(feats.shape[1]),
+        next_object_id=int(objects.next_id),
+        source=dict(config.get("source") or {}),
+        config=config,
+        stats=stats or {},
+        created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    )
+
+    def build(tmp: Path) -> None:
+        os.chmod(tmp, 0o755)  # mkdtemp makes it private; a map is an ordinary output folder
+        write_ply(tmp / GAUSSIANS, gaussians)
+        (tmp / OBJECTS).write_text(json.dumps(recs, indent=1), encoding="utf-8")
+        with open(tmp / FEATURES, "wb") as f:
+            np.save(f, feats.astype(np.float32), allow_pickle=False)
+        (tmp / GRAPH).write_text(json.dumps(graph, default=_json_default), encoding="utf-8")
+        if keyframes:
+            with open(tmp / KEYFRAMES, "wb") as f:
+                np.savez_compressed(f, **keyframes_to_arrays(keyframes))
+        # the manifest last: a directory with a manifest is complete
+        (tmp / MANIFEST).write_text(json.dumps(manifest.to_json(), indent=2, default=_json_default),
+                                    encoding="utf-8")  # fmt: skip
+
+    return atomic_replace_dir(path, build)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+# ---------------------------------------------------------------------------------------------
+# loading
+
+
+def _read_json(p: Path) -> Any:
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise MapFormatError(f"{p}: cannot read: {exc}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MapFormatError(f"{p}: not valid JSON: {exc}") from None
+
+
+def read_manifest(path: str | Path) -> MapManifest:
+    """Read and check MAP/manifest.json (format name, version, field types)."""
+    path = Path(path)
+    p = path / MANIFEST
+    if not path.is_dir():
+        raise MapFormatError(f"{path}: no map here (not a directory)")
+    if not p.is_file():
+        raise MapFormatError(f"{path}: not a gsg map: {MANIFEST} is missing")
+    m = _read_json(p)
+    if not isinstance(m, dict):
+        raise MapFormatError(f"{p}: expected a JSON object, got {type(m).__name__}")
+    if m.get("format") != FORMAT_NAME:
+        raise MapFormatError(f"{p}: format is {m.get('format')!r}, expected {FORMAT_NAME!r}")
+    version = m.get("version")
+    if version != FORMAT_VERSION:
+        newer = isinstance(version, int) and version > FORMAT_VERSION
+        hint = " (written by a newer gsg; upgrade gsg)" if newer else ""
+        raise MapFormatError(f"{p}: map format version {version!r}, this gsg reads version "
+                             f"{FORMAT_VERSION}{hint}")  # fmt: skip
+    ints = ("frames_seen", "n_gaussians", "n_objects", "feature_dim", "next_object_id")
+    for k in ints:
+        v = m.get(k)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise MapFormatError(f"{p}: '{k}' must be a non-negative integer, got {v!r}")
+    for k in ("source", "config", "stats"):
+        if not isinstance(m.get(k, {}), dict):
+            raise MapFormatError(f"{p}: '{k}' must be an object")
+    return MapManifest(
+        **{k: m[k] for k in ints},
+        source=m.get("source", {}), config=m.get("config", {}), stats=m.get("stats", {}),
+        format=m["format"], version=version, gsg_version=str(m.get("gsg_version", "")),
+        created=str(m.get("created", "")),
+    )  # fmt: skip
+
+
+def _parse_objects(p: Path, recs: Any, feats: np.ndarray, manifest: MapManifest) -> ObjectTable:
+    if not isinstance(recs, list):
+        raise MapFormatError(f"{p}: expected a JSON list of objects, got {type(recs).__name__}")
+    if len(recs) != manifest.n_objects:
+        raise MapFormatError(f"{p}: {len(recs)} objects, manifest says {manifest.n_objects}")
+    table = ObjectTable(next_id=manifest.next_object_id, feature_dim=manifest.feature_dim)
+    for i, r in enumerate(recs):
+        where = f"{p}: object #{i}"
+        if not isinstance(r, dict):
+            raise MapFormatError(f"{where}: expected an object, got {type(r).__name__}")
+        for k in ("id", "label", "labels", "n_obs"):
+            if k not in r:
+                raise MapFormatError(f"{where}: key '{k}' is missing")
+        oid = r["id"]
+        if not isinstance(oid, int) or isinstance(oid, bool) or oid < 1:
+            raise MapFormatError(f"{where}: id must be an integer >= 1, got {oid!r}")
+        if oid in table:
+            raise MapFormatError(f"{where}: duplicate id {oid}")
+        if oid >= manifest.next_object_id:
+            raise MapFormatError(f"{where}: id {oid} >= next_object_id {manifest.next_object_id}")
+        labels = r["labels"]
+        if not isinstance(labels, dict) or not all(isinstance(v, int) for v in labels.values()):
+            raise MapFormatError(f"{where}: 'labels' must map label -> count")
+        table.objects[oid] = MapObject(
+            id=oid, feature=feats[i].copy(), n_obs=int(r["n_obs"]), label_counts=Counter(labels),
+            category=r.get("category"), name=r.get("name"),
+        )  # fmt: skip
+    return table
+
+
+def load_map(path: str | Path, *, keyframes: bool = False) -> SavedMap:
+    """Load map format v1, checking version, files and shapes; MapFormatError names what is wrong.
+
+    A crash between the two renames of a save is repaired first (gsg_core.atomic.recover_dir).
+    ``keyframes=True`` also reads keyframes.npz when present (for resuming a run).
+    """
+    path = Path(path)
+    recover_dir(path)
+    manifest = read_manifest(path)
+    for name in REQUIRED_FILES:
+        if not (path / name).is_file():
+            raise MapFormatError(f"{path}: {name} is missing")
+    gaussians = read_ply(path / GAUSSIANS)
+    if len(gaussians) != manifest.n_gaussians:
+        raise MapFormatError(f"{path / GAUSSIANS}: {len(gaussians)} vertices, "
+                             f"manifest says {manifest.n_gaussians}")  # fmt: skip
+    try:
+        feats = np.load(path / FEATURES, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise MapFormatError(f"{path / FEATURES}: cannot read: {exc}") from None
+    want = (manifest.n_objects, manifest.feature_dim)
+    if feats.ndim != 2 or feats.shape != want:
+        raise MapFormatError(f"{path / FEATURES}: shape {list(feats.shape)}, expected {list(want)} "
+                             "(n_objects, feature_dim from the manifest)")  # fmt: skip
+    if feats.dtype.kind != "f" or not np.all(np.isfinite(feats)):
+        raise MapFormatError(f"{path / FEATURES}: must be finite floats, got {feats.dtype}")
+    objects = _parse_objects(path / OBJECTS, _read_json(path / OBJECTS),
+                             feats.astype(np.float32), manifest)  # fmt: skip
+    used = set(np.unique(gaussians.object_ids.numpy()).tolist()) - {0}
+    unknown = sorted(used - set(objects.ids()))
+    if unknown:
+        raise MapFormatError(f"{path / GAUSSIANS}: object ids {unknown[:5]} are not in {OBJECTS}")
+    graph = _read_json(path / GRAPH)
+    if graph is not None and not (isinstance(graph, dict) and isinstance(graph.get("nodes"), list)):
+        raise MapFormatError(f"{path / GRAPH}: expected null or a node-link graph with 'nodes'")
+    kfs: list[Keyframe] = []
+    if keyframes and (path / KEYFRAMES).is_file():
+        try:
+            with np.load(path / KEYFRAMES, allow_pickle=False) as z:
+                kfs = keyframes_from_arrays({k: z[k] for k in z.files}, str(path / KEYFRAMES))
+        except (OSError, ValueError) as exc:
+            raise MapFormatError(f"{path / KEYFRAMES}: cannot read: {exc}") from None
+    return SavedMap(gaussians, objects, graph, manifest, kfs, path)
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """A RunConfig as plain data (the same body gsg_core.config.write_resolved writes)."""
+    from gsg_core.config import PLUGIN_SECTIONS, core_sections, to_dict
+
+    return {s: to_dict(getattr(config, s)) for s in (*PLUGIN_SECTIONS, *core_sections())}
