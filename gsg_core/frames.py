@@ -148,12 +148,18 @@ def read_matrix(path: Path, shape: tuple[int, ...], what: str = "") -> np.ndarra
     return vals.reshape(shape)
 
 
-def rigid_pose(pose: np.ndarray, what: str) -> np.ndarray:
-    """check_pose, raising SourceError (the caller's ``what`` names file and frame)."""
+def rigid_pose(pose: np.ndarray, what: str, tol: float = 1e-2) -> np.ndarray:
+    """A 4x4 pose checked to be rigid within ``tol`` (else SourceError naming ``what``), with its
+    rotation projected onto SO(3): dataset files store ~7 digits, downstream code wants exact."""
     try:
-        return check_pose(pose, what, tol=1e-2)
+        T = check_pose(pose, what, tol=tol)
     except ShapeError as exc:
         raise SourceError(str(exc)) from None
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    out = np.eye(4)
+    out[:3, :3] = U @ Vt  # det > 0 is guaranteed by the check above
+    out[:3, 3] = T[:3, 3]
+    return out
 
 
 def pose_from_tum(values: Sequence[float], what: str) -> np.ndarray:

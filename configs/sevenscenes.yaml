@@ -1,0 +1,9 @@
+# A 7-Scenes sequence folder (frame-XXXXXX.color.png / .depth.png / .pose.txt).
+# gsg sources inspect -c configs/sevenscenes.yaml --json
+source:
+  type: sevenscenes
+  path: ../shared/data/sevenscenes-redkitchen
+  depth_scale: 1000.0   # millimetres; 0 and 65535 are invalid
+  intrinsics: null      # camera-intrinsics.txt when present, else 585 585 320 240
+  depth_trunc: 0.0
+  poses: ground_truth

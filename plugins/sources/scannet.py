@@ -1,0 +1,143 @@
+"""``scannet`` source: an exported ScanNet scene (the SensReader output).
+
+    <path>/color/0.jpg ...             colour (1296x968 in ScanNet)
+    <path>/depth/0.png ...             uint16 millimetres (640x480)
+    <path>/pose/0.txt ...              4x4 camera-to-world; some are inf/NaN (tracking lost)
+    <path>/intrinsic/intrinsic_color.txt, intrinsic_depth.txt   4x4 K matrices
+
+Colour is resized to the depth resolution and its intrinsics scaled accordingly. Frames whose
+pose is inf/NaN are always skipped (with a warning) and counted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from gsg_core.errors import SourceError
+from gsg_core.frames import (
+    FrameOptions,
+    IndexedSource,
+    PoseMode,
+    RawFrame,
+    assign_pose,
+    depth_from_uint16,
+    drop_or_raise,
+    read_color,
+    read_matrix,
+    read_uint16,
+    resize_color,
+    rigid_pose,
+    select_indices,
+)
+from gsg_core.registry import PluginSpec
+from gsg_core.types import Camera
+
+
+@dataclass(kw_only=True)
+class ScanNetConfig(FrameOptions):
+    """Options of the ``scannet`` source."""
+
+    path: Path
+    """Scene folder holding color/, depth/, pose/, intrinsic/."""
+    depth_scale: float = 1000.0
+    """Depth PNG units per metre (ScanNet: millimetres)."""
+    intrinsics: Literal["color", "depth"] = "color"
+    """Which K to use for the output frames: intrinsic_color scaled to the depth resolution
+    (colour is resized onto it), or intrinsic_depth as is."""
+    poses: PoseMode = "ground_truth"
+    """pose/*.txt as exact poses, as odometry the tracker refines, or none (kept as gt_pose)."""
+    fps: float = 30.0
+    """Frame rate used to make timestamps (the export has none)."""
+
+
+@dataclass(frozen=True)
+class _Item:
+    number: int
+    color: Path
+    depth: Path
+    pose: np.ndarray
+
+
+def _numbered(folder: Path, suffixes: tuple[str, ...]) -> dict[int, Path]:
+    out = {}
+    for p in folder.iterdir():
+        if p.suffix.lower() in suffixes and p.stem.isdigit():
+            out[int(p.stem)] = p
+    return out
+
+
+class ScanNetSource(IndexedSource):
+    """Frames of an exported ScanNet scene (see the module docstring)."""
+
+    def __init__(self, cfg: ScanNetConfig) -> None:
+        self.cfg = self.opts = cfg
+        self.root = Path(cfg.path).expanduser()
+        self._init_log()
+        for sub in ("color", "depth", "pose", "intrinsic"):
+            if not (self.root / sub).is_dir():
+                raise SourceError(f"scannet: folder not found: {self.root / sub}")
+        colors = _numbered(self.root / "color", (".jpg", ".jpeg", ".png"))
+        numbers = sorted(colors)
+        if not numbers:
+            raise SourceError(f"scannet: no images in {self.root / 'color'} (empty sequence)")
+        first_depth = self.root / "depth" / f"{numbers[0]}.png"
+        dh, dw = read_uint16(first_depth, f"frame {numbers[0]}").shape
+        self.color_size = read_color(colors[numbers[0]], f"frame {numbers[0]}").shape[1::-1]
+        self.native = self._camera(dw, dh)
+        self.depth_scale = cfg.depth_scale
+        self.n_total = len(numbers)
+        self.invalid_poses = 0
+        """Frames dropped because their pose is inf/NaN (ScanNet's 'tracking lost')."""
+
+        self.items: list[_Item] = []
+        for pos in select_indices(len(numbers), cfg):
+            n = numbers[pos]
+            pose_file = self.root / "pose" / f"{n}.txt"
+            what = f"frame {n} ({pose_file})"
+            try:
+                M = read_matrix(pose_file, (4, 4), what)
+                if not np.all(np.isfinite(M)):
+                    self.invalid_poses += 1
+                    self.skips.add(what, "invalid pose (inf/NaN)")
+                    continue
+                pose = rigid_pose(M, what)
+            except SourceError as exc:
+                drop_or_raise(cfg, self.skips, what, exc)
+                continue
+            self.items.append(_Item(n, colors[n], self.root / "depth" / f"{n}.png", pose))
+        self._check_nonempty("scannet")
+
+    def _camera(self, dw: int, dh: int) -> Camera:
+        which = self.cfg.intrinsics
+        f = self.root / "intrinsic" / f"intrinsic_{which}.txt"
+        K = read_matrix(f, (4, 4), "scannet")[:3, :3]
+        if which == "depth":
+            return Camera.from_K(K, dw, dh)
+        cw, ch = self.color_size
+        return Camera.from_K(K, int(cw), int(ch)).resized(dw, dh)
+
+    def item_name(self, item: _Item) -> str:
+        return f"frame {item.number} ({item.color})"
+
+    def load(self, item: _Item) -> RawFrame:
+        what = f"frame {item.number}"
+        rgb = read_color(item.color, what)
+        rgb = resize_color(rgb, self.native.width, self.native.height)
+        depth = depth_from_uint16(read_uint16(item.depth, what), self.depth_scale)
+        raw = RawFrame(rgb, depth, item.number / self.cfg.fps, name=str(item.color))
+        return assign_pose(item.pose, self.cfg.poses, raw)
+
+
+PLUGIN_SPECS = [
+    PluginSpec(
+        "scannet",
+        "source",
+        ScanNetConfig,
+        ScanNetSource,
+        "exported ScanNet scene (color/, depth/ mm, pose/, intrinsic/); colour resized to depth",
+    )
+]

@@ -1,0 +1,129 @@
+"""``sevenscenes`` source: Microsoft 7-Scenes / 3DMatch-style frame folders.
+
+<path>/frame-000000.color.png (or .jpg)   colour 640x480
+<path>/frame-000000.depth.png             uint16 millimetres; 0 and 65535 are invalid
+<path>/frame-000000.pose.txt              4x4 camera-to-world, metres
+<path>/camera-intrinsics.txt              optional 3x3 K (default: fx = fy = 585, 320, 240)
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from gsg_core.errors import SourceError
+from gsg_core.frames import (
+    FrameOptions,
+    IndexedSource,
+    PoseMode,
+    RawFrame,
+    assign_pose,
+    depth_from_uint16,
+    drop_or_raise,
+    read_color,
+    read_matrix,
+    read_uint16,
+    rigid_pose,
+    select_indices,
+)
+from gsg_core.registry import PluginSpec
+from gsg_core.types import Camera
+
+SEVENSCENES_K = (585.0, 585.0, 320.0, 240.0)
+"""The Kinect v1 intrinsics the 7-Scenes authors give (fx, fy, cx, cy)."""
+
+INVALID_DEPTH = (0, 65535)
+
+_COLOR_RE = re.compile(r"^frame-(\d+)\.color\.(png|jpg|jpeg)$", re.IGNORECASE)
+
+
+@dataclass(kw_only=True)
+class SevenScenesConfig(FrameOptions):
+    """Options of the ``sevenscenes`` source."""
+
+    path: Path
+    """Folder holding frame-XXXXXX.{color,depth,pose} files (one 7-Scenes seq-NN folder)."""
+    depth_scale: float = 1000.0
+    """Depth PNG units per metre (millimetres)."""
+    intrinsics: Optional[tuple[float, float, float, float]] = None
+    """(fx, fy, cx, cy); null = camera-intrinsics.txt when present, else 585, 585, 320, 240."""
+    poses: PoseMode = "ground_truth"
+    """frame-*.pose.txt as exact poses, as odometry the tracker refines, or none (kept as gt_pose)."""
+    fps: float = 30.0
+    """Frame rate used to make timestamps (the layout has none)."""
+
+
+@dataclass(frozen=True)
+class _Item:
+    number: int
+    color: Path
+    depth: Path
+    pose: np.ndarray
+
+
+class SevenScenesSource(IndexedSource):
+    """Frames of a 7-Scenes sequence folder (see the module docstring)."""
+
+    def __init__(self, cfg: SevenScenesConfig) -> None:
+        self.cfg = self.opts = cfg
+        self.root = Path(cfg.path).expanduser()
+        self._init_log()
+        if not self.root.is_dir():
+            raise SourceError(f"sevenscenes: folder not found: {self.root}")
+        frames = sorted(
+            (int(m.group(1)), p) for p in self.root.iterdir() if (m := _COLOR_RE.match(p.name))
+        )
+        if not frames:
+            raise SourceError(
+                f"sevenscenes: no frame-*.color.png|jpg in {self.root} (empty sequence)"
+            )
+        h, w = read_color(frames[0][1], f"frame {frames[0][0]}").shape[:2]
+        self.native = self._camera(w, h)
+        self.depth_scale = cfg.depth_scale
+        self.n_total = len(frames)
+        self.items: list[_Item] = []
+        for pos in select_indices(len(frames), cfg):
+            n, color = frames[pos]
+            pose_file = self.root / f"frame-{n:06d}.pose.txt"
+            what = f"frame {n} ({pose_file})"
+            try:
+                pose = rigid_pose(read_matrix(pose_file, (4, 4), what), what)
+            except SourceError as exc:
+                drop_or_raise(cfg, self.skips, what, exc)
+                continue
+            self.items.append(_Item(n, color, self.root / f"frame-{n:06d}.depth.png", pose))
+        self._check_nonempty("sevenscenes")
+
+    def _camera(self, w: int, h: int) -> Camera:
+        if self.cfg.intrinsics is not None:
+            fx, fy, cx, cy = self.cfg.intrinsics
+            return Camera(fx, fy, cx, cy, w, h)
+        f = self.root / "camera-intrinsics.txt"
+        if f.is_file():
+            return Camera.from_K(read_matrix(f, (3, 3), "sevenscenes"), w, h)
+        return Camera(*SEVENSCENES_K, w, h)
+
+    def item_name(self, item: _Item) -> str:
+        return f"frame {item.number} ({item.color})"
+
+    def load(self, item: _Item) -> RawFrame:
+        what = f"frame {item.number}"
+        rgb = read_color(item.color, what)
+        depth = depth_from_uint16(read_uint16(item.depth, what), self.depth_scale, INVALID_DEPTH)
+        raw = RawFrame(rgb, depth, item.number / self.cfg.fps, name=str(item.color))
+        return assign_pose(item.pose, self.cfg.poses, raw)
+
+
+PLUGIN_SPECS = [
+    PluginSpec(
+        "sevenscenes",
+        "source",
+        SevenScenesConfig,
+        SevenScenesSource,
+        "7-Scenes / 3DMatch frames (frame-*.color|depth|pose, depth mm, 0/65535 invalid)",
+    )
+]
