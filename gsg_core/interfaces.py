@@ -81,8 +81,73 @@ class ObjectClass:
 CATEGORIES = ("Asset", "Ordinary", "Standalone")
 
 
+CATEGORY_DEFINITIONS = {
+    "Asset": "furniture on the floor that supports things or stores them (tables, cabinets, "
+    "sofas, beds, shelves, counters), not small containers or decorations",
+    "Ordinary": "everything else: movable things that usually stand on an asset",
+    "Standalone": "hung from the ceiling or embedded in a wall, or freestanding and independent "
+    "(stool, window, picture, door, floor lamp)",
+}
+"""One line per category, shared by the prompts, the docs and the rule table."""
+
+
 @runtime_checkable
 class LLMClassifier(Protocol):
-    """Object categories (and, optionally, query answering) through an LLM or rules."""
+    """Object categories (and, optionally, query answering) through an LLM or rules.
 
-    def classify(self, objects: Sequence[ObjectLabels]) -> list[ObjectClass]: ...
+    ``classify`` is required. A plugin may also implement the optional methods of
+    :class:`QueryParser` and :class:`ObjectChooser`; retrieval checks for them with ``isinstance``.
+    """
+
+    def classify(self, objects: Sequence[ObjectLabels]) -> list[ObjectClass]:
+        """One ObjectClass per input object (same idx). Raises LLMError on a failure."""
+        ...
+
+
+@dataclass(frozen=True)
+class ParsedQuery:
+    """A retrieval query split into what is wanted and what it relates to.
+
+    ``anchor`` is None for a query that names one object only ("the red cup").
+    """
+
+    target: str
+    """The object wanted ("pillow" in "the pillow on the sofa")."""
+    anchor: str | None = None
+    """The object it relates to ("sofa"), or None."""
+    relation: str | None = None
+    """"on" (support: the anchor is the target's parent in the graph), "near", or None."""
+
+
+@dataclass(frozen=True)
+class ObjectSummary:
+    """One object as the LLM sees it when it chooses objects for a query."""
+
+    id: int
+    label: str
+    category: str
+    parent: int | None
+    """Id of the object it stands on (0 = the room), None for the room itself."""
+    parent_label: str | None
+    center: tuple[float, float, float]
+
+
+@runtime_checkable
+class QueryParser(Protocol):
+    """Optional LLM ability: split a query into target and anchor (offline rules can do it)."""
+
+    def parse_query(self, query: str) -> ParsedQuery:
+        """Raises LLMError when the reply does not validate."""
+        ...
+
+
+@runtime_checkable
+class ObjectChooser(Protocol):
+    """Optional LLM ability (the paper's LLM retrieval): choose the objects a query means."""
+
+    def choose_objects(
+        self, query: str, objects: Sequence[ObjectSummary], top_k: int
+    ) -> list[int]:
+        """Ids of the best objects for ``query``, best first, at most ``top_k``, all from
+        ``objects``. Raises LLMError when it cannot (e.g. the offline ``rules`` plugin)."""
+        ...

@@ -1,0 +1,467 @@
+"""Language-guided object retrieval over a saved map: semantic, llm and hierarchical modes.
+
+- semantic: cosine between the query's text embedding and each object's feature.
+- llm: the LLM plugin gets the object list with the hierarchy and names the best objects
+  (``ObjectChooser.choose_objects``).
+- hierarchical: the query is split into target and anchor ("the pillow on the sofa" -> pillow,
+  sofa) by the LLM plugin's ``parse_query`` (the offline ``rules`` plugin uses
+  :func:`parse_query_rules`). Anchors are scored among the graph's parents (objects something
+  stands on), the best ones kept (within ``anchor_margin`` of the best), and targets are scored
+  among their children: score = s_target(child) + s_anchor(parent). The other objects follow,
+  ranked by s_target alone. A query with no support relation, or a graph without parents, falls
+  back to semantic.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import networkx as nx
+import numpy as np
+
+from gsg_core.errors import LLMError, MapFormatError, ShapeError
+from gsg_core.interfaces import (
+    LLMClassifier,
+    ObjectChooser,
+    ObjectLabels,
+    ObjectSummary,
+    ParsedQuery,
+    QueryParser,
+)
+from gsg_core.scene_graph import (
+    ROOM_ID,
+    GraphConfig,
+    ObjectNode,
+    RetrievalConfig,
+    build_graph,
+    load_graph,
+    object_ids,
+    parent,
+)
+
+log = logging.getLogger(__name__)
+
+MODES = ("semantic", "llm", "hierarchical")
+Mode = Literal["semantic", "llm", "hierarchical"]
+
+
+# ---------------------------------------------------------------------------------------------
+# the map as retrieval sees it
+
+
+@dataclass
+class QueryMap:
+    """Objects of a map with their features and the scene graph (rows sorted by id).
+
+    ids [K] int64; centers, bbox_min, bbox_max [K,3] float64; features [K,D] float32 normalised.
+    """
+
+    ids: np.ndarray
+    labels: list[str]
+    categories: list[str | None]
+    centers: np.ndarray
+    bbox_min: np.ndarray
+    bbox_max: np.ndarray
+    features: np.ndarray
+    graph: nx.DiGraph
+    source: str = "<memory>"
+    row: dict[int, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        k = len(self.ids)
+        if self.features.ndim != 2 or self.features.shape[0] != k:
+            raise ShapeError(f"{self.source}: features {self.features.shape} for {k} objects")
+        norms = np.linalg.norm(self.features, axis=1, keepdims=True)
+        self.features = (self.features / np.where(norms > 0, norms, 1.0)).astype(np.float32)
+        self.row = {int(i): r for r, i in enumerate(self.ids)}
+        # parents [K]: parent id of each object (0 = room); children rows per parent id
+        self.parents = np.array([parent(self.graph, int(i)) for i in self.ids], dtype=np.int64)
+        self.kids: dict[int, list[int]] = {}
+        for r, p in enumerate(self.parents):
+            self.kids.setdefault(int(p), []).append(r)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def label_of(self, obj_id: int | None) -> str | None:
+        if obj_id is None:
+            return None
+        if obj_id == ROOM_ID:
+            return str(self.graph.nodes[ROOM_ID].get("label", "room"))
+        return self.labels[self.row[obj_id]]
+
+    def summaries(self) -> list[ObjectSummary]:
+        return [
+            ObjectSummary(
+                int(i),
+                self.labels[r],
+                self.categories[r] or "Ordinary",
+                int(self.parents[r]),
+                self.label_of(int(self.parents[r])),
+                tuple(round(float(v), 3) for v in self.centers[r]),
+            )
+            for r, i in enumerate(self.ids)
+        ]
+
+
+def query_map_from_graph(
+    g: nx.DiGraph, features: dict[int, np.ndarray], source: str = "<memory>"
+) -> QueryMap:
+    """A QueryMap from a scene graph and object id -> [D] feature."""
+    ids = object_ids(g)
+    missing = [i for i in ids if i not in features]
+    if missing:
+        raise MapFormatError(f"{source}: no feature for objects {missing}")
+    nodes = [ObjectNode.from_attrs(i, g.nodes[i]) for i in ids]
+    dim = len(next(iter(features.values()))) if features else 0
+    feats = np.stack([features[i] for i in ids]) if ids else np.zeros((0, dim), np.float32)
+    return QueryMap(
+        ids=np.array(ids, dtype=np.int64),
+        labels=[n.label for n in nodes],
+        categories=[n.category for n in nodes],
+        centers=np.array([n.center for n in nodes]).reshape(-1, 3),
+        bbox_min=np.array([n.bbox_min for n in nodes]).reshape(-1, 3),
+        bbox_max=np.array([n.bbox_max for n in nodes]).reshape(-1, 3),
+        features=np.asarray(feats, dtype=np.float32),
+        graph=g,
+        source=source,
+    )
+
+
+_OBJECT_KEYS = ("id", "label", "center", "bbox_min", "bbox_max")
+
+
+def read_objects(map_dir: str | Path) -> tuple[list[dict], np.ndarray]:
+    """``MAP/objects.json`` (list of records) and ``MAP/object_features.npy`` [n, D], checked."""
+    d = Path(map_dir)
+    pj, pf = d / "objects.json", d / "object_features.npy"
+    for p in (pj, pf):
+        if not p.is_file():
+            raise MapFormatError(f"map {d}: missing {p.name}")
+    try:
+        records = json.loads(pj.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MapFormatError(f"{pj}: not valid JSON: {exc}") from None
+    if not isinstance(records, list):
+        raise MapFormatError(f"{pj}: expected a list of objects, got {type(records).__name__}")
+    for i, r in enumerate(records):
+        miss = [k for k in _OBJECT_KEYS if not isinstance(r, dict) or k not in r]
+        if miss:
+            raise MapFormatError(f"{pj}: objects[{i}] lacks {', '.join(miss)}")
+    try:
+        feats = np.load(pf, allow_pickle=False)
+    except (ValueError, OSError) as exc:
+        raise MapFormatError(f"{pf}: unreadable: {exc}") from None
+    if feats.ndim != 2 or feats.shape[0] != len(records):
+        raise MapFormatError(
+            f"{pf}: shape {list(feats.shape)} does not match {len(records)} objects in objects.json"
+        )
+    return records, feats.astype(np.float32)
+
+
+def _record_node(r: dict) -> ObjectNode:
+    return ObjectNode(
+        id=int(r["id"]),
+        label=str(r["label"]),
+        category=r.get("category"),
+        center=np.asarray(r["center"], dtype=np.float64),
+        bbox_min=np.asarray(r["bbox_min"], dtype=np.float64),
+        bbox_max=np.asarray(r["bbox_max"], dtype=np.float64),
+        n_gaussians=int(r.get("n_gaussians", 0)),
+        name=r.get("name"),
+    )
+
+
+def read_query_map(
+    map_dir: str | Path, graph_cfg: GraphConfig | None = None, llm: LLMClassifier | None = None
+) -> QueryMap:
+    """Read a saved map's objects, features and scene graph (format v1, docs/map-format.md).
+
+    Without ``scene_graph.json`` the graph is built from the objects' boxes; objects without a
+    category are then classified by ``llm`` (when given; otherwise they count as Ordinary).
+    """
+    d = Path(map_dir)
+    records, feats = read_objects(d)
+    features = {int(r["id"]): feats[i] for i, r in enumerate(records)}
+    pg = d / "scene_graph.json"
+    if pg.is_file():
+        g = load_graph(pg)
+        in_graph, in_json = set(object_ids(g)), set(features)
+        if in_graph != in_json:
+            raise MapFormatError(
+                f"map {d}: scene_graph.json and objects.json disagree: only in the graph "
+                f"{sorted(in_graph - in_json)}, only in objects.json {sorted(in_json - in_graph)}"
+            )
+    else:
+        nodes = [_record_node(r) for r in records]
+        todo = [(n, r) for n, r in zip(nodes, records, strict=True) if n.category is None]
+        if todo and llm is not None:
+            from gsg_core.classify import check_classes, top_labels
+
+            inputs = [
+                ObjectLabels(n.id, top_labels(r.get("labels") or {n.label: 1}) or (n.label,))
+                for n, r in todo
+            ]
+            classes = list(llm.classify(inputs))
+            check_classes(inputs, classes, f"llm plugin {type(llm).__name__}")
+            by_idx = {c.idx: c for c in classes}
+            for n, _ in todo:
+                n.category = by_idx[n.id].category
+        g = build_graph(nodes, graph_cfg or GraphConfig())
+    return query_map_from_graph(g, features, str(d))
+
+
+# ---------------------------------------------------------------------------------------------
+# the offline query parser
+
+_LEAD = re.compile(
+    r"^(?:please\s+)?(?:find|show(?: me)?|where(?: is|'s| are)?|locate|get(?: me)?|bring(?: me)?|"
+    r"give me|grab|pick up|look for|search for|i (?:want|need|am looking for))\s+"
+)
+_DET = re.compile(r"^(?:the|a|an|some|that|this|my|one|any)\s+")
+_TRAIL = re.compile(r"\s+(?:that|which|who)(?:\s+(?:is|are|was|sits|lies|stands))?$|\s+(?:is|are)$")
+SUPPORT_WORDS = (
+    "on top of", "sitting on", "lying on", "standing on", "resting on", "placed on", "put on",
+    "on", "upon", "atop", "inside of", "inside", "in", "within",
+)
+NEAR_WORDS = ("next to", "close to", "beside", "near", "by")
+_REL = re.compile(
+    r"\s(" + "|".join(re.escape(w) for w in (*SUPPORT_WORDS, *NEAR_WORDS)) + r")\s"
+)
+
+
+def _phrase(s: str) -> str:
+    s = s.strip(" ,.;:!?\"'")
+    for _ in range(3):
+        s = _DET.sub("", s)
+    s = _TRAIL.sub("", s).strip()
+    return s
+
+
+def parse_query_rules(query: str) -> ParsedQuery:
+    """Split "the pillow on the sofa" into target "pillow", anchor "sofa", relation "on".
+
+    The first relation word splits the query (so "the book on the table in the kitchen" relates
+    book to "table in the kitchen"); support words (on, on top of, in, inside, ...) give relation
+    "on", nearness words (next to, beside, near) give "near". A query without one is all target.
+    """
+    s = " ".join(query.lower().replace("?", " ").replace("!", " ").split())
+    s = _LEAD.sub("", s)
+    m = _REL.search(f" {s} ")
+    if m is not None:
+        padded = f" {s} "
+        target, anchor = _phrase(padded[: m.start()]), _phrase(padded[m.end() :])
+        if target and anchor:
+            rel = "on" if m.group(1) in SUPPORT_WORDS else "near"
+            return ParsedQuery(target=target, anchor=anchor, relation=rel)
+    return ParsedQuery(target=_phrase(s) or s.strip(), anchor=None, relation=None)
+
+
+# ---------------------------------------------------------------------------------------------
+# retrieval
+
+
+@dataclass
+class Hit:
+    """One retrieved object."""
+
+    id: int
+    label: str
+    category: str | None
+    center: list[float]
+    bbox_min: list[float]
+    bbox_max: list[float]
+    parent: int | None
+    parent_label: str | None
+    score: float
+    via: str
+    """How it was found: semantic | llm | hierarchical | fallback."""
+
+    def to_dict(self) -> dict:
+        return {
+            "id": self.id,
+            "label": self.label,
+            "category": self.category,
+            "center": self.center,
+            "bbox": {"min": self.bbox_min, "max": self.bbox_max},
+            "parent": self.parent,
+            "parent_label": self.parent_label,
+            "score": self.score,
+            "via": self.via,
+        }
+
+
+@dataclass
+class RetrievalResult:
+    query: str
+    mode: str
+    hits: list[Hit]
+    parsed: ParsedQuery | None = None
+    note: str = ""
+    """Why a fallback happened, if one did."""
+    seconds: float = 0.0
+    """Wall time of the query (text embedding + scoring, or the LLM call)."""
+
+    def to_dict(self) -> dict:
+        return {
+            "query": self.query,
+            "mode": self.mode,
+            "parsed": None
+            if self.parsed is None
+            else {
+                "target": self.parsed.target,
+                "anchor": self.parsed.anchor,
+                "relation": self.parsed.relation,
+            },
+            "note": self.note,
+            "seconds": self.seconds,
+            "results": [h.to_dict() for h in self.hits],
+        }
+
+
+def _hit(qm: QueryMap, r: int, score: float, via: str) -> Hit:
+    p = int(qm.parents[r])
+    return Hit(
+        id=int(qm.ids[r]),
+        label=qm.labels[r],
+        category=qm.categories[r],
+        center=[float(v) for v in qm.centers[r]],
+        bbox_min=[float(v) for v in qm.bbox_min[r]],
+        bbox_max=[float(v) for v in qm.bbox_max[r]],
+        parent=p,
+        parent_label=qm.label_of(p),
+        score=float(score),
+        via=via,
+    )
+
+
+def _embed(embedder, texts: Sequence[str], qm: QueryMap) -> np.ndarray:
+    """[len(texts), D] normalised text features; ShapeError if D differs from the map's."""
+    t = np.asarray(embedder.embed_text(list(texts)), dtype=np.float32)
+    if t.ndim != 2 or t.shape[0] != len(texts):
+        raise ShapeError(f"embedder returned text features of shape {list(t.shape)}")
+    if len(qm) and t.shape[1] != qm.features.shape[1]:
+        raise ShapeError(
+            f"the embedder's text features have {t.shape[1]} dims but the map's object features "
+            f"({qm.source}) have {qm.features.shape[1]}: query with the embedder the map was built with"
+        )
+    n = np.linalg.norm(t, axis=1, keepdims=True)
+    return t / np.where(n > 0, n, 1.0)
+
+
+def _ranked(scores: np.ndarray, rows: Sequence[int] | None = None) -> list[int]:
+    """Rows by descending score (ties: lower row first)."""
+    rows = np.arange(len(scores)) if rows is None else np.asarray(rows, dtype=np.int64)
+    if len(rows) == 0:
+        return []
+    order = np.lexsort((rows, -scores[rows]))
+    return [int(r) for r in rows[order]]
+
+
+def semantic_scores(qm: QueryMap, text_feature: np.ndarray) -> np.ndarray:
+    """[K] cosine of every object's feature with one [D] text feature."""
+    return qm.features @ text_feature
+
+
+def retrieve_semantic(qm: QueryMap, query: str, top_k: int, embedder) -> list[Hit]:
+    s = semantic_scores(qm, _embed(embedder, [query], qm)[0])
+    return [_hit(qm, r, s[r], "semantic") for r in _ranked(s)[:top_k]]
+
+
+def retrieve_hierarchical(
+    qm: QueryMap, parsed: ParsedQuery, top_k: int, embedder, cfg: RetrievalConfig
+) -> tuple[list[Hit], str]:
+    """(hits, note): anchors among parents, then targets among their children (module doc)."""
+    if parsed.anchor is None or parsed.relation != "on":
+        why = "no support relation in the query" if parsed.relation is None else (
+            f"relation '{parsed.relation}' is not a support relation"
+        )
+        text = parsed.target if parsed.relation is None else f"{parsed.target} {parsed.anchor}"
+        s = semantic_scores(qm, _embed(embedder, [text], qm)[0])
+        return [_hit(qm, r, s[r], "fallback") for r in _ranked(s)[:top_k]], f"{why}: semantic"
+    ft, fa = _embed(embedder, [parsed.target, parsed.anchor], qm)
+    s_t, s_a = semantic_scores(qm, ft), semantic_scores(qm, fa)
+    anchor_rows = [qm.row[p] for p in qm.kids if p != ROOM_ID and p in qm.row]
+    if not anchor_rows:
+        hits = [_hit(qm, r, s_t[r], "fallback") for r in _ranked(s_t)[:top_k]]
+        return hits, "the scene graph has no object with children: semantic on the target"
+    best = max(s_a[r] for r in anchor_rows)
+    if best < cfg.min_anchor_score:
+        hits = [_hit(qm, r, s_t[r], "fallback") for r in _ranked(s_t)[:top_k]]
+        return hits, f"no anchor scores above {cfg.min_anchor_score}: semantic on the target"
+    kept = [r for r in anchor_rows if s_a[r] >= best - cfg.anchor_margin]
+    child_rows = [c for a in kept for c in qm.kids[int(qm.ids[a])]]
+    combined = s_t.copy()
+    for c in child_rows:
+        combined[c] = s_t[c] + s_a[qm.row[int(qm.parents[c])]]
+    first = _ranked(combined, child_rows)
+    hits = [_hit(qm, r, combined[r], "hierarchical") for r in first[:top_k]]
+    if len(hits) < top_k:
+        rest = [r for r in _ranked(s_t) if r not in set(first)]
+        hits += [_hit(qm, r, s_t[r], "fallback") for r in rest[: top_k - len(hits)]]
+    return hits, ""
+
+
+def retrieve_llm(qm: QueryMap, query: str, top_k: int, llm) -> list[Hit]:
+    if not isinstance(llm, ObjectChooser):
+        raise LLMError(
+            f"llm plugin {type(llm).__name__} cannot choose objects (--mode llm needs an LLM "
+            "with choose_objects, e.g. llm.type=openai)"
+        )
+    ids = list(llm.choose_objects(query, qm.summaries(), top_k))
+    unknown = [i for i in ids if i not in qm.row]
+    if unknown:
+        raise LLMError(f"llm plugin {type(llm).__name__} chose unknown object ids {unknown}")
+    seen: list[int] = []
+    for i in ids:
+        if i not in seen:
+            seen.append(i)
+    return [_hit(qm, qm.row[i], 1.0 / (k + 1), "llm") for k, i in enumerate(seen[:top_k])]
+
+
+def parse_query(query: str, llm, cfg: RetrievalConfig) -> ParsedQuery:
+    """Target/anchor split by the LLM plugin (when it can and cfg says so), else by the rules."""
+    if cfg.parser == "auto" and llm is not None and isinstance(llm, QueryParser):
+        return llm.parse_query(query)
+    return parse_query_rules(query)
+
+
+def retrieve(
+    qm: QueryMap,
+    query: str,
+    mode: Mode = "hierarchical",
+    top_k: int = 3,
+    embedder=None,
+    llm=None,
+    cfg: RetrievalConfig | None = None,
+) -> RetrievalResult:
+    """Ranked objects for ``query``. ``embedder`` is needed by semantic/hierarchical, ``llm`` by
+    llm (and by hierarchical for parsing, optional)."""
+    cfg = cfg or RetrievalConfig()
+    if mode not in MODES:
+        raise ValueError(f"unknown retrieval mode {mode!r}; modes: {', '.join(MODES)}")
+    if top_k < 1:
+        raise ValueError(f"top_k must be at least 1, got {top_k}")
+    t0 = time.perf_counter()
+    parsed, note = None, ""
+    if len(qm) == 0:
+        hits: list[Hit] = []
+        note = "the map has no objects"
+    elif mode == "llm":
+        hits = retrieve_llm(qm, query, top_k, llm)
+    else:
+        if embedder is None:
+            raise ValueError(f"mode {mode} needs an embedder")
+        if mode == "semantic":
+            hits = retrieve_semantic(qm, query, top_k, embedder)
+        else:
+            parsed = parse_query(query, llm, cfg)
+            hits, note = retrieve_hierarchical(qm, parsed, top_k, embedder, cfg)
+    return RetrievalResult(query, mode, hits, parsed, note, time.perf_counter() - t0)
