@@ -1,0 +1,1 @@
+"""gsg bench modules."""
