@@ -7,6 +7,7 @@ Every function here is plain; :class:`IndexedSource` is a thin loop around them.
 
 from __future__ import annotations
 
+import bisect
 import logging
 import math
 from collections.abc import Callable, Iterator, Sequence
@@ -77,6 +78,41 @@ def output_size(width: int, height: int, opts: FrameOptions) -> tuple[int, int]:
     if opts.downscale != 1.0:
         return max(1, round(width / opts.downscale)), max(1, round(height / opts.downscale))
     return width, height
+
+
+# ---------------------------------------------------------------------------------------------
+# timestamps
+
+
+def associate(a: list[float], b: list[float], max_dt: float) -> list[tuple[int, int]]:
+    """One-to-one pairs (i, j) with |a[i] - b[j]| <= max_dt, closest first; sorted by i."""
+    b_sorted = sorted(range(len(b)), key=lambda j: b[j])
+    bt = [b[j] for j in b_sorted]
+    cands = []
+    for i, t in enumerate(a):
+        k = bisect.bisect_left(bt, t - max_dt)
+        while k < len(bt) and bt[k] <= t + max_dt:
+            cands.append((abs(bt[k] - t), i, b_sorted[k]))
+            k += 1
+    cands.sort()
+    used_a, used_b, pairs = set(), set(), []
+    for _, i, j in cands:
+        if i not in used_a and j not in used_b:
+            used_a.add(i)
+            used_b.add(j)
+            pairs.append((i, j))
+    return sorted(pairs)
+
+
+def nearest(times: np.ndarray, t: float, max_dt: float) -> int | None:
+    """Index of the value of sorted ``times`` nearest to ``t`` within ``max_dt``, or None."""
+    k = int(np.searchsorted(times, t))
+    best = None
+    for j in (k - 1, k):
+        if 0 <= j < len(times) and abs(times[j] - t) <= max_dt:
+            if best is None or abs(times[j] - t) < abs(times[best] - t):
+                best = j
+    return best
 
 
 # ---------------------------------------------------------------------------------------------

@@ -11,7 +11,6 @@ and has no pose otherwise. Intrinsics default by sequence name (freiburg1/2/3).
 
 from __future__ import annotations
 
-import bisect
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional
@@ -25,8 +24,10 @@ from gsg_core.frames import (
     PoseMode,
     RawFrame,
     assign_pose,
+    associate,
     depth_from_uint16,
     drop_or_raise,
+    nearest,
     pose_from_tum,
     read_color,
     read_uint16,
@@ -79,37 +80,6 @@ def read_list(path: Path) -> list[tuple[float, str]]:
         except ValueError:
             raise SourceError(f"tum: {path} line {k + 1}: bad timestamp {head!r}") from None
     return out
-
-
-def associate(a: list[float], b: list[float], max_dt: float) -> list[tuple[int, int]]:
-    """One-to-one pairs (i, j) with |a[i] - b[j]| <= max_dt, closest first; sorted by i."""
-    b_sorted = sorted(range(len(b)), key=lambda j: b[j])
-    bt = [b[j] for j in b_sorted]
-    cands = []
-    for i, t in enumerate(a):
-        k = bisect.bisect_left(bt, t - max_dt)
-        while k < len(bt) and bt[k] <= t + max_dt:
-            cands.append((abs(bt[k] - t), i, b_sorted[k]))
-            k += 1
-    cands.sort()
-    used_a, used_b, pairs = set(), set(), []
-    for _, i, j in cands:
-        if i not in used_a and j not in used_b:
-            used_a.add(i)
-            used_b.add(j)
-            pairs.append((i, j))
-    return sorted(pairs)
-
-
-def nearest(times: np.ndarray, t: float, max_dt: float) -> int | None:
-    """Index of the value of sorted ``times`` nearest to ``t`` within ``max_dt``, or None."""
-    k = int(np.searchsorted(times, t))
-    best = None
-    for j in (k - 1, k):
-        if 0 <= j < len(times) and abs(times[j] - t) <= max_dt:
-            if best is None or abs(times[j] - t) < abs(times[best] - t):
-                best = j
-    return best
 
 
 @dataclass(frozen=True)
