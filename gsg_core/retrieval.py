@@ -14,7 +14,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import re
 import time
@@ -30,7 +29,6 @@ from gsg_core.errors import LLMError, MapFormatError, ShapeError
 from gsg_core.interfaces import (
     LLMClassifier,
     ObjectChooser,
-    ObjectLabels,
     ObjectSummary,
     ParsedQuery,
     QueryParser,
@@ -40,8 +38,8 @@ from gsg_core.scene_graph import (
     GraphConfig,
     ObjectNode,
     RetrievalConfig,
-    build_graph,
-    load_graph,
+    build_scene_graph,
+    graph_from_dict,
     object_ids,
     parent,
 )
@@ -135,86 +133,35 @@ def query_map_from_graph(
     )
 
 
-_OBJECT_KEYS = ("id", "label", "center", "bbox_min", "bbox_max")
-
-
-def read_objects(map_dir: str | Path) -> tuple[list[dict], np.ndarray]:
-    """``MAP/objects.json`` (list of records) and ``MAP/object_features.npy`` [n, D], checked."""
-    d = Path(map_dir)
-    pj, pf = d / "objects.json", d / "object_features.npy"
-    for p in (pj, pf):
-        if not p.is_file():
-            raise MapFormatError(f"map {d}: missing {p.name}")
-    try:
-        records = json.loads(pj.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise MapFormatError(f"{pj}: not valid JSON: {exc}") from None
-    if not isinstance(records, list):
-        raise MapFormatError(f"{pj}: expected a list of objects, got {type(records).__name__}")
-    for i, r in enumerate(records):
-        miss = [k for k in _OBJECT_KEYS if not isinstance(r, dict) or k not in r]
-        if miss:
-            raise MapFormatError(f"{pj}: objects[{i}] lacks {', '.join(miss)}")
-    try:
-        feats = np.load(pf, allow_pickle=False)
-    except (ValueError, OSError) as exc:
-        raise MapFormatError(f"{pf}: unreadable: {exc}") from None
-    if feats.ndim != 2 or feats.shape[0] != len(records):
-        raise MapFormatError(
-            f"{pf}: shape {list(feats.shape)} does not match {len(records)} objects in objects.json"
-        )
-    return records, feats.astype(np.float32)
-
-
-def _record_node(r: dict) -> ObjectNode:
-    return ObjectNode(
-        id=int(r["id"]),
-        label=str(r["label"]),
-        category=r.get("category"),
-        center=np.asarray(r["center"], dtype=np.float64),
-        bbox_min=np.asarray(r["bbox_min"], dtype=np.float64),
-        bbox_max=np.asarray(r["bbox_max"], dtype=np.float64),
-        n_gaussians=int(r.get("n_gaussians", 0)),
-        name=r.get("name"),
-    )
-
-
 def read_query_map(
     map_dir: str | Path, graph_cfg: GraphConfig | None = None, llm: LLMClassifier | None = None
 ) -> QueryMap:
-    """Read a saved map's objects, features and scene graph (format v1, docs/map-format.md).
+    """Load a saved map (``gsg_core.store.load_map``: format v1, checked) for querying.
 
-    Without ``scene_graph.json`` the graph is built from the objects' boxes; objects without a
-    category are then classified by ``llm`` (when given; otherwise they count as Ordinary).
+    When the map holds no scene graph (``scene_graph.json`` is null) it is built here from the
+    objects and Gaussians; objects without a category are then classified by ``llm`` first (when
+    given; otherwise they count as Ordinary).
     """
-    d = Path(map_dir)
-    records, feats = read_objects(d)
-    features = {int(r["id"]): feats[i] for i, r in enumerate(records)}
-    pg = d / "scene_graph.json"
-    if pg.is_file():
-        g = load_graph(pg)
-        in_graph, in_json = set(object_ids(g)), set(features)
-        if in_graph != in_json:
-            raise MapFormatError(
-                f"map {d}: scene_graph.json and objects.json disagree: only in the graph "
-                f"{sorted(in_graph - in_json)}, only in objects.json {sorted(in_json - in_graph)}"
-            )
-    else:
-        nodes = [_record_node(r) for r in records]
-        todo = [(n, r) for n, r in zip(nodes, records, strict=True) if n.category is None]
-        if todo and llm is not None:
-            from gsg_core.classify import check_classes, top_labels
+    from gsg_core.store import GRAPH, load_map
 
-            inputs = [
-                ObjectLabels(n.id, top_labels(r.get("labels") or {n.label: 1}) or (n.label,))
-                for n, r in todo
-            ]
-            classes = list(llm.classify(inputs))
-            check_classes(inputs, classes, f"llm plugin {type(llm).__name__}")
-            by_idx = {c.idx: c for c in classes}
-            for n, _ in todo:
-                n.category = by_idx[n.id].category
-        g = build_graph(nodes, graph_cfg or GraphConfig())
+    d = Path(map_dir)
+    saved = load_map(d)
+    if saved.graph is None:
+        todo = [o for o in saved.objects if o.category is None]
+        if todo and llm is not None:
+            from gsg_core.classify import classify_objects
+
+            classify_objects(todo, llm)
+        g = build_scene_graph(saved.objects, saved.gaussians, graph_cfg or GraphConfig())
+    else:
+        g = graph_from_dict(saved.graph, str(d / GRAPH))
+        in_graph, in_table = set(object_ids(g)), set(saved.objects.ids())
+        if in_graph != in_table:
+            raise MapFormatError(
+                f"map {d}: {GRAPH} and objects.json disagree: only in the graph "
+                f"{sorted(in_graph - in_table)}, only in objects.json {sorted(in_table - in_graph)}"
+            )
+    features = {o.id: o.feature for o in saved.objects}
     return query_map_from_graph(g, features, str(d))
 
 

@@ -79,6 +79,16 @@ class GraphConfig:
     """Parameters of the retrieval modes (``gsg query``, ``gsg eval retrieval``)."""
 
 
+def _vec(a: np.ndarray) -> list[float] | None:
+    """[3] list of floats, or None when not finite (an object without Gaussians)."""
+    vals = [float(v) for v in np.asarray(a, dtype=np.float64).reshape(-1)]
+    return vals if len(vals) == 3 and all(math.isfinite(v) for v in vals) else None
+
+
+def _arr(v) -> np.ndarray:
+    return np.full(3, math.nan) if v is None else np.asarray(v, dtype=np.float64).reshape(3)
+
+
 @dataclass
 class ObjectNode:
     """One object as the graph stores it. Arrays are [3] float64, metres, world frame."""
@@ -99,9 +109,9 @@ class ObjectNode:
             "label": self.label,
             "name": self.name or self.label,
             "category": self.category,
-            "center": [float(v) for v in self.center],
-            "bbox_min": [float(v) for v in self.bbox_min],
-            "bbox_max": [float(v) for v in self.bbox_max],
+            "center": _vec(self.center),
+            "bbox_min": _vec(self.bbox_min),
+            "bbox_max": _vec(self.bbox_max),
             "n_gaussians": int(self.n_gaussians),
         }
 
@@ -111,9 +121,9 @@ class ObjectNode:
             id=int(node_id),
             label=str(a.get("label", "unknown")),
             category=a.get("category"),
-            center=np.asarray(a.get("center", [math.nan] * 3), dtype=np.float64),
-            bbox_min=np.asarray(a.get("bbox_min", [math.nan] * 3), dtype=np.float64),
-            bbox_max=np.asarray(a.get("bbox_max", [math.nan] * 3), dtype=np.float64),
+            center=_arr(a.get("center")),
+            bbox_min=_arr(a.get("bbox_min")),
+            bbox_max=_arr(a.get("bbox_max")),
             n_gaussians=int(a.get("n_gaussians", 0)),
             name=a.get("name"),
         )
