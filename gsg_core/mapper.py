@@ -1,16 +1,50 @@
-"""The per-frame mapping loop (issue: incremental object-centric mapping).
+"""Incremental object-centric Gaussian mapping: the per-frame loop of DynamicGSG.
 
-Only the configuration lives here so far; the loop is built on it.
+``Mapper.map_frame`` runs the steps of one frame in order:
+
+1. non-overlapping detection masks (gsg_core.masks.clean_detections: a pixel claimed by several
+   masks goes to the smallest mask; small fragments are dropped);
+2. 3D-2D association against the map's objects rendered into the view (gsg_core.association);
+3. fusion into the matched objects (running-mean feature, label histogram) or new objects;
+4. densification where the map does not explain the view (gsg_core.densify);
+5. optimisation of colour + depth + instance-feature losses over the current frame and m keyframes
+   chosen by overlap and recency (gsg_core.losses, gsg_core.keyframes);
+6. pruning of near-transparent and oversized Gaussians;
+
+then stores a keyframe every n-th mapped frame. ``run_mapping`` drives it over a frame source with
+perception, optional pose refinement, checkpoints, resume, the scene graph and the final save.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import logging
+import math
+import resource
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from gsg_core.association import Association, associate
+from gsg_core.codebook import instance_feature
+from gsg_core.densify import frame_offset, new_pixel_mask, seed_gaussians, subsample_grid
+from gsg_core.errors import ConfigError, SourceError
+from gsg_core.gaussians import PARAM_NAMES, Gaussians, ObjectTable
+from gsg_core.keyframes import Keyframe, select_keyframes
+from gsg_core.losses import LossTerms, mapping_loss
+from gsg_core.masks import MaskCleanConfig, clean_detections
+from gsg_core.types import Camera, Detection, Frame, PoseSource
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
 class MappingConfig:
-    """Mapping parameters; defaults are the DynamicGSG paper's values."""
+    """Mapping parameters; defaults are the DynamicGSG paper's values where the paper gives one,
+    otherwise values tuned on the built-in synthetic scenes (320x240, 2 CPU cores)."""
 
     visible_pixels: int = 200
     """delta_pix: an object is visible in a view if it owns more than this many rendered pixels."""
@@ -27,6 +61,512 @@ class MappingConfig:
     w_depth: float = 1.0
     """Weight of the depth loss."""
     w_feature: float = 0.5
-    """Weight of the instance-feature loss."""
+    """Weight of the instance-feature loss (0 switches the feature loss off)."""
     seed: int = 0
     """Random seed for subsampling and keyframe choice."""
+    l1_weight: float = 0.8
+    """Colour and feature losses: this x L1 + (1 - this) x (1 - SSIM)."""
+    masks: MaskCleanConfig = field(default_factory=MaskCleanConfig)
+    """How detection masks are made non-overlapping and cleaned (gsg_core.masks)."""
+    keyframe_every: int = 5
+    """n: every n-th mapped frame becomes a keyframe."""
+    n_keyframes: int = 4
+    """m: keyframes optimised together with the current frame (by overlap and recency)."""
+    iterations: int = 12
+    """Optimisation steps per frame (each renders one view forward and backward)."""
+    iterations_first: int = 40
+    """Optimisation steps for the first frame of an empty map."""
+    current_frame_every: int = 2
+    """Every this-th step optimises the current frame; the others cycle the chosen keyframes."""
+    lr_means: float = 5e-4
+    """Adam learning rate of the Gaussian centres (metres)."""
+    lr_log_radii: float = 1e-3
+    """Adam learning rate of the log radii."""
+    lr_opacity_logits: float = 5e-2
+    """Adam learning rate of the opacity logits."""
+    lr_colors: float = 2.5e-3
+    """Adam learning rate of the colours."""
+    lr_features: float = 1e-2
+    """Adam learning rate of the instance features."""
+    subsample: int = 2
+    """One new Gaussian per this x this pixel block of new pixels (1 = every new pixel)."""
+    init_opacity: float = 0.5
+    """Opacity of a new Gaussian."""
+    radius_scale: float = 1.0
+    """New radius = this x subsample x depth / focal length."""
+    prune_opacity: float = 0.005
+    """Gaussians with opacity below this are removed after each frame's optimisation."""
+    prune_max_radius: float = 0.25
+    """Gaussians with a radius above this (metres) are removed."""
+    frustum_margin: float = 0.1
+    """Gaussians whose centre projects within this fraction beyond the image border of any
+    optimised view take part in that frame's optimisation; the others stay fixed."""
+    holdout_every: int = 0
+    """Leave every k-th frame (indices k-1, 2k-1, ...) out of mapping for held-out evaluation;
+    0 = map every frame."""
+    max_frames: int = 0
+    """Stop after this many frames of the source (0 = all)."""
+    checkpoint_every: int = 0
+    """Save the map every this many frames (0 = only at the end); ``--checkpoint-every`` sets it."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.w_geo <= 1.0:
+            raise ConfigError(
+                f"mapping.w_geo must be in [0, 1] (w_sem = 1 - w_geo), got {self.w_geo}"
+            )
+        if not 0.0 < self.init_opacity < 1.0:
+            raise ConfigError(f"mapping.init_opacity must be in (0, 1), got {self.init_opacity}")
+        for name in ("keyframe_every", "subsample", "current_frame_every"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"mapping.{name} must be >= 1, got {getattr(self, name)}")
+        if self.holdout_every == 1 or self.holdout_every < 0:
+            raise ConfigError(f"mapping.holdout_every must be 0 or >= 2, got {self.holdout_every}")
+        for name in ("iterations", "iterations_first", "n_keyframes", "max_frames",
+                     "checkpoint_every"):  # fmt: skip
+            if getattr(self, name) < 0:
+                raise ConfigError(f"mapping.{name} must be >= 0, got {getattr(self, name)}")
+
+    def learning_rates(self) -> dict[str, float]:
+        return {"means": self.lr_means, "log_radii": self.lr_log_radii,
+                "opacity_logits": self.lr_opacity_logits, "colors": self.lr_colors,
+                "features": self.lr_features}  # fmt: skip
+
+
+def is_held_out(index: int, holdout_every: int) -> bool:
+    """Frame ``index`` is left out of mapping (for held-out evaluation)."""
+    return holdout_every > 1 and index % holdout_every == holdout_every - 1
+
+
+# ---------------------------------------------------------------------------------------------
+# state and views
+
+
+@dataclass
+class MapState:
+    """Everything the mapper carries from frame to frame (and what a checkpoint saves)."""
+
+    gaussians: Gaussians = field(default_factory=Gaussians.empty)
+    objects: ObjectTable = field(default_factory=ObjectTable)
+    keyframes: list[Keyframe] = field(default_factory=list)
+    frames_seen: int = 0
+    """Frames of the source consumed (mapped or held out)."""
+    frames_mapped: int = 0
+
+
+@dataclass
+class View:
+    """One view to optimise against, as tensors.
+
+    rgb [H,W,3] float32 in [0,1]; depth [H,W] float32; pose [4,4] float32 camera-to-world;
+    feature [H,W,3] float32 target instance-feature image.
+    """
+
+    rgb: torch.Tensor
+    depth: torch.Tensor
+    pose: torch.Tensor
+    feature: torch.Tensor
+    camera: Camera
+
+    @classmethod
+    def make(cls, rgb: np.ndarray, depth: np.ndarray, pose: np.ndarray, object_ids: np.ndarray,
+             camera: Camera) -> View:  # fmt: skip
+        return cls(
+            torch.from_numpy(np.ascontiguousarray(rgb)).float() / 255.0,
+            torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32)),
+            torch.as_tensor(pose, dtype=torch.float32),
+            torch.from_numpy(instance_feature(object_ids)),
+            camera,
+        )
+
+    @classmethod
+    def from_keyframe(cls, kf: Keyframe) -> View:
+        return cls.make(kf.rgb, kf.depth, kf.pose, kf.object_ids, kf.camera)
+
+
+@dataclass
+class FrameReport:
+    """What mapping one frame did."""
+
+    index: int
+    n_detections: int = 0
+    n_matched: int = 0
+    n_new_objects: int = 0
+    n_added: int = 0
+    n_pruned: int = 0
+    n_gaussians: int = 0
+    n_optimised: int = 0
+    """Gaussians that took part in the optimisation."""
+    keyframes_used: list[int] = field(default_factory=list)
+    loss: float = float("nan")
+    seconds: float = 0.0
+    held_out: bool = False
+
+
+# ---------------------------------------------------------------------------------------------
+# the steps (plain functions)
+
+
+def paint_object_ids(masks: list[np.ndarray], ids: list[int], shape: tuple[int, int]) -> np.ndarray:
+    """[H,W] int32 image: ``ids[i]`` on ``masks[i]`` (non-overlapping), 0 elsewhere."""
+    img = np.zeros(shape, dtype=np.int32)
+    for m, oid in zip(masks, ids, strict=True):
+        img[m] = oid
+    return img
+
+
+def detection_features(dets: list[Detection], dim: int) -> np.ndarray:
+    """[n, D] features of detections; a missing feature is the zero vector."""
+    if dim == 0:
+        dim = next((len(d.feature) for d in dets if d.feature is not None), 0)
+    return np.stack([d.feature if d.feature is not None else np.zeros(dim, np.float32)
+                     for d in dets]) if dets else np.zeros((0, dim), np.float32)  # fmt: skip
+
+
+def fuse_detections(dets: list[Detection], assoc: Association, objects: ObjectTable) -> list[int]:
+    """Fuse matched detections into their objects, start new objects for the rest.
+    Returns the object id of every detection (input order)."""
+    ids = [0] * len(dets)
+    for i, d in enumerate(dets):
+        if i in assoc.matches:
+            objects[assoc.matches[i]].fuse(d.feature, d.label)
+            ids[i] = assoc.matches[i]
+        else:
+            ids[i] = objects.new_object(d.feature, d.label).id
+    return ids
+
+
+def frustum_subset(means: torch.Tensor, views: list[View], margin: float) -> torch.Tensor:
+    """[N] bool: centre in front of and projecting near the image of at least one view."""
+    keep = torch.zeros(means.shape[0], dtype=torch.bool)
+    for v in views:
+        R, t = v.pose[:3, :3], v.pose[:3, 3]
+        pc = (means - t) @ R
+        z = pc[:, 2]
+        zs = z.clamp_min(1e-6)
+        c = v.camera
+        u = (c.fx * pc[:, 0] / zs + c.cx) / c.width
+        w = (c.fy * pc[:, 1] / zs + c.cy) / c.height
+        keep |= (z > 0.01) & (u > -margin) & (u < 1 + margin) & (w > -margin) & (w < 1 + margin)
+    return keep
+
+
+def optimise(
+    gaussians: Gaussians, views: list[View], renderer: Any, cfg: MappingConfig, iterations: int
+) -> tuple[Gaussians, LossTerms | None]:
+    """Adam on every float parameter of ``gaussians`` against ``views`` (views[0] = the current
+    frame, every ``current_frame_every``-th step; the others cycle views[1:]). Returns the
+    optimised Gaussians (detached) and the last step's loss terms."""
+    if iterations <= 0 or len(gaussians) == 0 or not views:
+        return gaussians, None
+    params = {n: getattr(gaussians, n).detach().clone().requires_grad_(True) for n in PARAM_NAMES}
+    lrs = cfg.learning_rates()
+    opt = torch.optim.Adam([{"params": [params[n]], "lr": lrs[n]} for n in PARAM_NAMES])
+    outputs = frozenset({"color", "depth"} | ({"feature"} if cfg.w_feature > 0 else set()))
+    ids = gaussians.object_ids
+    terms = None
+    k = 0
+    for step in range(iterations):
+        if step % cfg.current_frame_every == 0 or len(views) == 1:
+            v = views[0]
+        else:
+            v = views[1 + k % (len(views) - 1)]
+            k += 1
+        g = Gaussians(**params, object_ids=ids)
+        out = renderer.render(g, v.camera, v.pose, outputs=outputs)
+        terms = mapping_loss(out.color, out.depth, out.feature, v.rgb, v.depth, v.feature,
+                             w_color=cfg.w_color, w_depth=cfg.w_depth, w_feature=cfg.w_feature,
+                             l1_weight=cfg.l1_weight)  # fmt: skip
+        opt.zero_grad(set_to_none=True)
+        terms.total.backward()
+        opt.step()
+    return Gaussians(**{n: p.detach() for n, p in params.items()}, object_ids=ids), terms
+
+
+def prune_mask(gaussians: Gaussians, min_opacity: float, max_radius: float) -> torch.Tensor:
+    """[N] bool of Gaussians to keep: opacity >= min_opacity and radius <= max_radius."""
+    return (gaussians.opacities >= min_opacity) & (gaussians.radii <= max_radius)
+
+
+# ---------------------------------------------------------------------------------------------
+# the loop
+
+
+class Mapper:
+    """Holds the map state and maps one frame at a time (``map_frame``)."""
+
+    def __init__(self, cfg: MappingConfig, renderer: Any, state: MapState | None = None) -> None:
+        self.cfg = cfg
+        self.renderer = renderer
+        self.state = state or MapState()
+
+    def map_frame(self, frame: Frame, detections: list[Detection], pose: np.ndarray) -> FrameReport:
+        """Map one frame observed from ``pose`` ([4,4] camera-to-world) with its detections."""
+        t0 = time.perf_counter()
+        cfg, st = self.cfg, self.state
+        cam = frame.camera
+        hw = (cam.height, cam.width)
+        rep = FrameReport(frame.index)
+        pose_t = torch.as_tensor(pose, dtype=torch.float32)
+        rgb = torch.from_numpy(np.ascontiguousarray(frame.rgb)).float() / 255.0
+        depth = torch.from_numpy(np.ascontiguousarray(frame.depth, dtype=np.float32))
+
+        # 1. non-overlapping masks
+        dets = clean_detections(detections, cfg.masks) if detections else []
+        rep.n_detections = len(dets)
+        # render the map as it is: object ids (association), silhouette and depth (densification)
+        rend = self._render_plain(cam, pose_t)
+        # 2. association
+        masks = np.stack([d.mask for d in dets]) if dets else np.zeros((0, *hw), bool)
+        feats = detection_features(dets, st.objects.feature_dim)
+        assoc = associate(
+            masks, feats, rend["object_id"], {o.id: o.feature for o in st.objects},
+            visible_pixels=cfg.visible_pixels, sim_threshold=cfg.sim_threshold, w_geo=cfg.w_geo,
+        )  # fmt: skip
+        # 3. fusion
+        det_ids = fuse_detections(dets, assoc, st.objects)
+        rep.n_matched, rep.n_new_objects = len(assoc.matches), len(assoc.new)
+        pixel_ids = paint_object_ids([d.mask for d in dets], det_ids, hw)
+        # 4. densification
+        new = new_pixel_mask(rend["silhouette"], rend["depth"], depth, cfg.silhouette_threshold,
+                             cfg.depth_error_factor)  # fmt: skip
+        grid = subsample_grid(hw, cfg.subsample, frame_offset(frame.index, cfg.subsample, cfg.seed))
+        seeded = seed_gaussians(rgb, depth, new & grid, torch.from_numpy(pixel_ids), cam, pose_t,
+                                opacity=cfg.init_opacity, radius_scale=cfg.radius_scale,
+                                subsample=cfg.subsample)  # fmt: skip
+        first = len(st.gaussians) == 0
+        st.gaussians = st.gaussians.cat(seeded)
+        rep.n_added = len(seeded)
+        # 5. optimisation over the current frame and the chosen keyframes
+        chosen = select_keyframes(st.keyframes, frame.depth, cam, pose, cfg.n_keyframes)
+        views = [View(rgb, depth, pose_t, torch.from_numpy(instance_feature(pixel_ids)), cam)]
+        views += [View.from_keyframe(k) for k in chosen]
+        rep.keyframes_used = [k.index for k in chosen]
+        sel = frustum_subset(st.gaussians.means, views, cfg.frustum_margin)
+        idx = sel.nonzero()[:, 0]
+        rep.n_optimised = len(idx)
+        iters = cfg.iterations_first if first else cfg.iterations
+        sub, terms = optimise(st.gaussians.select(idx), views, self.renderer, cfg, iters)
+        if terms is not None:
+            rep.loss = float(terms.total)
+            self._write_back(idx, sub)
+        # 6. pruning
+        keep = prune_mask(st.gaussians, cfg.prune_opacity, cfg.prune_max_radius)
+        rep.n_pruned = int((~keep).sum())
+        if rep.n_pruned:
+            st.gaussians = st.gaussians.select(keep)
+        # keyframe
+        if st.frames_mapped % cfg.keyframe_every == 0:
+            st.keyframes.append(Keyframe(frame.index, frame.rgb.copy(), frame.depth.copy(),
+                                         np.asarray(pose, np.float64), pixel_ids, cam))  # fmt: skip
+        st.frames_mapped += 1
+        rep.n_gaussians = len(st.gaussians)
+        rep.seconds = time.perf_counter() - t0
+        return rep
+
+    def _render_plain(self, cam: Camera, pose: torch.Tensor) -> dict[str, Any]:
+        """object_id [H,W] int64 numpy, silhouette and depth [H,W] tensors of the current map."""
+        g = self.state.gaussians
+        if len(g) == 0:
+            z = torch.zeros(cam.height, cam.width)
+            return {"object_id": np.full((cam.height, cam.width), -1, np.int64), "silhouette": z,
+                    "depth": z.clone()}  # fmt: skip
+        with torch.no_grad():
+            out = self.renderer.render(g, cam, pose,
+                                       outputs=frozenset({"object_id", "silhouette", "depth"}))  # fmt: skip
+        return {"object_id": out.object_id.cpu().numpy(), "silhouette": out.silhouette.detach(),
+                "depth": out.depth.detach()}  # fmt: skip
+
+    def _write_back(self, idx: torch.Tensor, sub: Gaussians) -> None:
+        g = self.state.gaussians
+        vals = {}
+        for n in PARAM_NAMES:
+            t = getattr(g, n).clone()
+            t[idx] = getattr(sub, n)
+            vals[n] = t
+        self.state.gaussians = Gaussians(**vals, object_ids=g.object_ids)
+
+
+# ---------------------------------------------------------------------------------------------
+# a whole run
+
+
+@dataclass
+class RunResult:
+    """Summary of ``run_mapping``."""
+
+    map_dir: Path
+    frames_seen: int
+    frames_mapped: int
+    frames_held_out: int
+    n_gaussians: int
+    n_objects: int
+    objects_by_label: dict[str, int]
+    seconds_per_frame: float
+    """Mean wall time of mapping a frame (perception, tracking and mapping; not the source)."""
+    seconds_total: float
+    peak_rss_mb: float
+    graph_built: bool
+    graph_note: str = ""
+    gaussian_counts: list[int] = field(default_factory=list)
+    """Map size after each mapped frame of this run."""
+    resumed_from: int = 0
+    """frames_seen of the map this run resumed from (0 for a fresh run)."""
+
+
+def peak_rss_mb() -> float:
+    """Peak resident set size of this process, MiB (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def build_graph_dict(state: MapState, llm: Any, graph_cfg: Any) -> tuple[dict | None, str]:
+    """Classify the objects with the LLM plugin and build the scene graph (gsg_core.scene_graph);
+    (None, why) when that module is not available."""
+    try:
+        from gsg_core.classify import classify_objects
+        from gsg_core.scene_graph import build_scene_graph, graph_to_dict
+    except ImportError as exc:
+        return None, f"scene graph not built: {exc}"
+    if llm is not None and len(state.objects):
+        classify_objects(state.objects, llm)
+    g = build_scene_graph(state.objects, state.gaussians, graph_cfg)
+    return graph_to_dict(g), ""
+
+
+class PoseProvider:
+    """The pose each frame is mapped at: the source's pose when it is ground truth, otherwise the
+    tracker's refinement (gsg_core.tracking.refine_pose) of the source's pose, or of a
+    constant-velocity guess when the source has none."""
+
+    def __init__(self, tracking_cfg: Any, renderer: Any) -> None:
+        self.cfg = tracking_cfg
+        self.renderer = renderer
+        self.history: list[np.ndarray] = []
+        self.prev_source: np.ndarray | None = None
+
+    def __call__(self, frame: Frame, gaussians: Gaussians) -> np.ndarray:
+        needs = frame.pose_source in (PoseSource.ODOMETRY, PoseSource.NONE) or frame.pose is None
+        init = frame.pose
+        if (
+            needs
+            and getattr(self.cfg, "odometry_init", "source") == "relative"
+            and (frame.pose is not None and self.prev_source is not None and self.history)
+        ):
+            init = self.history[-1] @ np.linalg.inv(self.prev_source) @ frame.pose
+        if init is None:
+            from gsg_core.tracking import constant_velocity_guess
+
+            init = constant_velocity_guess(self.history) if self.history else np.eye(4)
+        pose = np.asarray(init, dtype=np.float64)
+        if needs and self.cfg.enabled and len(gaussians) > 0:
+            from gsg_core.tracking import frame_tensors, refine_pose
+
+            rgb, depth = frame_tensors(frame)
+            pose = refine_pose(
+                self.renderer, gaussians, frame.camera, rgb, depth, pose, self.cfg
+            ).pose
+        elif needs and frame.pose is None and len(gaussians) > 0:
+            raise SourceError(f"frame {frame.index}: the source gives no pose and tracking is "
+                              "disabled (set tracking.enabled=true)")  # fmt: skip
+        self.prev_source = frame.pose
+        self.history.append(pose)
+        return pose
+
+
+def run_mapping(
+    config: Any,
+    out: str | Path,
+    *,
+    components: Any = None,
+    resume: str | Path | None = None,
+    progress: Any = None,
+) -> RunResult:
+    """Map the configured source into ``out`` (map format v1), saving every
+    ``mapping.checkpoint_every`` frames and at the end.
+
+    config: a gsg_core.config.RunConfig; components: gsg_core.pipeline.Components (built from the
+    config when None); resume: a saved map to continue from (its frames_seen frames are skipped);
+    progress: a wrapper ``progress(iterable, total=, desc=)`` for a progress bar.
+    """
+    from gsg_core.config import write_resolved
+    from gsg_core.pipeline import build
+    from gsg_core.registry import default_registry
+    from gsg_core.store import config_to_dict, load_map, save_map
+
+    t_start = time.perf_counter()
+    out = Path(out)
+    cfg: MappingConfig = config.mapping
+    comps = components or build(config)
+    state = MapState()
+    if resume is not None:
+        saved = load_map(resume, keyframes=True)
+        state = MapState(saved.gaussians, saved.objects, saved.keyframes,
+                         saved.manifest.frames_seen,
+                         int(saved.manifest.stats.get("frames_mapped", 0)))  # fmt: skip
+        log.info("resuming from %s: %d frames seen, %d Gaussians, %d objects", resume,
+                 state.frames_seen, len(state.gaussians), len(state.objects))  # fmt: skip
+    resumed_from = state.frames_seen
+    mapper = Mapper(cfg, comps.renderer, state)
+    poses = PoseProvider(config.tracking, comps.renderer)
+    plain_cfg = config_to_dict(config)
+    hook = default_registry().hook()
+    seconds: list[float] = []
+    counts: list[int] = []
+    held_out = sum(is_held_out(i, cfg.holdout_every) for i in range(state.frames_seen))
+    total = len(comps.source)
+    if cfg.max_frames and (total < 0 or total > cfg.max_frames):
+        total = cfg.max_frames
+    prev_stats = saved.manifest.stats if resume is not None else {}
+
+    def stats() -> dict[str, Any]:
+        all_secs = prev_stats.get("seconds_sum", 0.0) + sum(seconds)
+        n = state.frames_mapped
+        return {"frames_mapped": n, "frames_held_out": held_out, "seconds_sum": all_secs,
+                "seconds_per_frame": all_secs / n if n else None,
+                "n_keyframes": len(state.keyframes)}  # fmt: skip
+
+    def save(graph: dict | None) -> None:
+        save_map(out, state.gaussians, state.objects, frames_seen=state.frames_seen, graph=graph,
+                 config=plain_cfg, keyframes=state.keyframes, stats=stats())  # fmt: skip
+
+    frames = iter(comps.source)
+    if progress is not None:
+        frames = progress(frames, total=total, desc="mapping")
+    for frame in frames:
+        if cfg.max_frames and state.frames_seen >= cfg.max_frames:
+            break
+        if frame.index < resumed_from:
+            continue  # already in the resumed map
+        state.frames_seen = frame.index + 1
+        if is_held_out(frame.index, cfg.holdout_every):
+            held_out += 1
+            continue
+        t0 = time.perf_counter()
+        pose = poses(frame, state.gaussians)
+        dets = comps.perception(frame)
+        rep = mapper.map_frame(frame, dets, pose)
+        seconds.append(time.perf_counter() - t0)
+        counts.append(rep.n_gaussians)
+        log.debug("frame %d: %d dets (%d matched, %d new), +%d -%d = %d Gaussians, loss %.4f, "
+                  "%.2fs", rep.index, rep.n_detections, rep.n_matched, rep.n_new_objects,
+                  rep.n_added, rep.n_pruned, rep.n_gaussians, rep.loss, seconds[-1])  # fmt: skip
+        hook.gsg_frame_done(frame_index=frame.index, n_gaussians=rep.n_gaussians,
+                            n_objects=len(state.objects))  # fmt: skip
+        if cfg.checkpoint_every and state.frames_mapped % cfg.checkpoint_every == 0:
+            save(None)
+    if state.frames_mapped == 0:
+        raise SourceError(f"the source ({config.source.type}) gave no frames to map")
+    graph, note = build_graph_dict(state, comps.llm, config.graph)
+    save(graph)
+    write_resolved(config, out)
+    by_label: dict[str, int] = {}
+    for o in state.objects:
+        by_label[o.label] = by_label.get(o.label, 0) + 1
+    mean_s = float(np.mean(seconds)) if seconds else math.nan
+    return RunResult(
+        map_dir=out, frames_seen=state.frames_seen, frames_mapped=state.frames_mapped,
+        frames_held_out=held_out, n_gaussians=len(state.gaussians), n_objects=len(state.objects),
+        objects_by_label=dict(sorted(by_label.items())), seconds_per_frame=mean_s,
+        seconds_total=time.perf_counter() - t_start, peak_rss_mb=peak_rss_mb(),
+        graph_built=graph is not None, graph_note=note, gaussian_counts=counts,
+        resumed_from=resumed_from,
+    )  # fmt: skip

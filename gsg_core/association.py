@@ -1,0 +1,152 @@
+"""3D-2D association: this frame's detections against the map's objects rendered into the view.
+
+Pure functions on numpy arrays. The DynamicGSG rule:
+
+- an object j is visible when it owns more than ``visible_pixels`` (delta_pix = 200) pixels of the
+  rendered object-id image;
+- for detection i and visible object j: s_geo = IoU(mask_i, {pixels whose rendered id is j}),
+  s_sem = (f_i . f_j) / 2 + 1/2 on L2-normalised features, s = w_g s_geo + (1 - w_g) s_sem;
+- greedy assignment: the (i, j) pair with the highest s is matched, both leave the pool, repeat
+  while the best remaining s >= delta_sim = 0.55; every detection left unmatched starts a new
+  object. So one object takes at most one detection per frame, and a detection whose best object
+  was taken by a better detection may still match its second best if that scores >= delta_sim.
+
+A missing or zero feature counts as the zero vector (s_sem = 1/2): association then rests on the
+mask overlap alone, which needs IoU >= (delta_sim - (1 - w_g)/2) / w_g (0.6 with the defaults).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gsg_core.errors import ShapeError
+
+
+@dataclass
+class Association:
+    """The result for one frame (detections by their index in the input list)."""
+
+    matches: dict[int, int] = field(default_factory=dict)
+    """Detection index -> object id it was fused into."""
+    new: list[int] = field(default_factory=list)
+    """Detection indices that start new objects (ascending)."""
+    visible_ids: list[int] = field(default_factory=list)
+    """Objects visible in the view (owning > delta_pix rendered pixels), ascending."""
+    scores: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    """[n_detections, n_visible] combined score s."""
+    s_geo: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    """[n_detections, n_visible] mask IoU."""
+    s_sem: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    """[n_detections, n_visible] feature similarity mapped to [0, 1]."""
+
+
+def visible_objects(
+    object_id_image: np.ndarray, visible_pixels: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(ids [K], pixel counts [K]) of objects (id >= 1) owning more than ``visible_pixels`` pixels
+    of the rendered ``object_id_image`` [H,W] (-1 = empty, 0 = background)."""
+    ids, counts = np.unique(object_id_image[object_id_image > 0], return_counts=True)
+    keep = counts > visible_pixels
+    return ids[keep].astype(np.int64), counts[keep].astype(np.int64)
+
+
+def _normalise(f: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(f, axis=-1, keepdims=True)
+    return np.where(n > 0, f / np.where(n > 0, n, 1.0), 0.0)
+
+
+def association_scores(
+    masks: np.ndarray,
+    det_features: np.ndarray,
+    object_id_image: np.ndarray,
+    object_ids: np.ndarray,
+    object_features: np.ndarray,
+    w_geo: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(s_geo, s_sem, s), each [n_det, K].
+
+    masks [n_det,H,W] bool; det_features [n_det,D]; object_id_image [H,W] int; object_ids [K];
+    object_features [K,D] (rows in the order of ``object_ids``).
+    """
+    n, k = len(masks), len(object_ids)
+    if masks.ndim != 3 or (n and masks.shape[1:] != object_id_image.shape):
+        raise ShapeError(f"masks {masks.shape} do not match the id image {object_id_image.shape}")
+    if det_features.shape[0] != n or object_features.shape[0] != k:
+        raise ShapeError(f"features: {det_features.shape} for {n} detections, "
+                         f"{object_features.shape} for {k} objects")  # fmt: skip
+    if n == 0 or k == 0:
+        z = np.zeros((n, k))
+        return z, z.copy(), z.copy()
+    # column of each pixel's rendered object among the visible ones, k = none of them
+    col = np.full(object_id_image.shape, k, dtype=np.int64)
+    for c, oid in enumerate(object_ids):
+        col[object_id_image == oid] = c
+    obj_area = np.bincount(col.ravel(), minlength=k + 1)[:k]
+    inter = np.stack([np.bincount(col[m], minlength=k + 1)[:k] for m in masks])  # [n,k]
+    det_area = masks.reshape(n, -1).sum(1)[:, None]
+    union = det_area + obj_area[None, :] - inter
+    s_geo = np.where(union > 0, inter / np.maximum(union, 1), 0.0)
+    if det_features.shape[1] != object_features.shape[1]:
+        raise ShapeError(f"detection features have {det_features.shape[1]} dims, "
+                         f"object features {object_features.shape[1]}")  # fmt: skip
+    s_sem = (_normalise(det_features) @ _normalise(object_features).T) / 2 + 0.5
+    return s_geo, s_sem, w_geo * s_geo + (1.0 - w_geo) * s_sem
+
+
+def greedy_assign(scores: np.ndarray, threshold: float) -> list[tuple[int, int]]:
+    """One-to-one greedy matching on [n, k] ``scores``: repeatedly take the highest pair whose
+    score is >= ``threshold``. Returns (row, col) pairs; ties go to the lower row, then column."""
+    pairs = []
+    if scores.size == 0:
+        return pairs
+    order = sorted(
+        (
+            (float(scores[i, j]), i, j)
+            for i in range(scores.shape[0])
+            for j in range(scores.shape[1])
+        ),
+        key=lambda t: (-t[0], t[1], t[2]),
+    )
+    used_r, used_c = set(), set()
+    for s, i, j in order:
+        if s < threshold:
+            break
+        if i in used_r or j in used_c:
+            continue
+        pairs.append((i, j))
+        used_r.add(i)
+        used_c.add(j)
+    return pairs
+
+
+def associate(
+    masks: np.ndarray,
+    det_features: np.ndarray,
+    object_id_image: np.ndarray,
+    object_features: dict[int, np.ndarray],
+    *,
+    visible_pixels: int = 200,
+    sim_threshold: float = 0.55,
+    w_geo: float = 0.5,
+) -> Association:
+    """Match detections (masks [n,H,W] bool, features [n,D]) to the map's objects.
+
+    object_id_image: [H,W] the rendered dominant object id; object_features: id -> [D] feature of
+    every object of the map (only visible ones are candidates).
+    """
+    ids, _ = visible_objects(object_id_image, visible_pixels)
+    ids = np.array([i for i in ids if int(i) in object_features], dtype=np.int64)
+    d = det_features.shape[1] if det_features.ndim == 2 else 0
+    feats = (
+        np.stack([np.asarray(object_features[int(i)], dtype=np.float64) for i in ids])
+        if len(ids)
+        else np.zeros((0, d))
+    )
+    s_geo, s_sem, s = association_scores(masks, det_features, object_id_image, ids, feats, w_geo)
+    out = Association(visible_ids=[int(i) for i in ids], scores=s, s_geo=s_geo, s_sem=s_sem)
+    for i, j in greedy_assign(s, sim_threshold):
+        out.matches[i] = int(ids[j])
+    out.new = [i for i in range(len(masks)) if i not in out.matches]
+    return out

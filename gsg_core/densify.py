@@ -1,0 +1,126 @@
+"""Densification: which pixels of a frame need new Gaussians, and the Gaussians seeded there.
+
+Pure functions. New-pixel mask (SplaTAM's rule, as in DynamicGSG):
+
+    M = valid & ((S < tau_S) | ((D_obs < D_rend) & (|D_obs - D_rend| > k * median_err)))
+
+with S the rendered silhouette, D_rend the rendered depth (sum w_i z_i, not normalised, per the
+render contract), D_obs the observed depth, valid = D_obs > 0, tau_S = 0.5, k = 50, and median_err
+the median of |D_obs - D_rend| over valid pixels with S >= tau_S (where the map already explains
+the view; when there are none, only the silhouette test applies).
+
+Seeding: one Gaussian per new pixel on a grid of every ``subsample``-th pixel in x and y (offset
+chosen per frame so that successive frames fill different pixels): centre = the pixel centre
+back-projected to its observed depth, colour = the pixel's colour, opacity 0.5, radius =
+radius_scale x subsample x depth / f with f = (fx + fy)/2 (one pixel's footprint times the grid
+step), object id = the map object of the detection covering the pixel (0 = background), instance
+feature = that id's codebook colour.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from gsg_core.codebook import instance_feature
+from gsg_core.errors import ShapeError
+from gsg_core.gaussians import Gaussians
+from gsg_core.geometry import transform_points, unproject_depth
+from gsg_core.types import Camera
+
+
+def median_depth_error(
+    silhouette: torch.Tensor,
+    depth_rend: torch.Tensor,
+    depth_obs: torch.Tensor,
+    sil_threshold: float,
+) -> float:
+    """Median |D_obs - D_rend| over valid pixels with S >= ``sil_threshold``; NaN if none."""
+    sel = (depth_obs > 0) & (silhouette >= sil_threshold)
+    if not bool(sel.any()):
+        return float("nan")
+    return float((depth_obs[sel] - depth_rend[sel]).abs().median())
+
+
+def new_pixel_mask(
+    silhouette: torch.Tensor,
+    depth_rend: torch.Tensor,
+    depth_obs: torch.Tensor,
+    sil_threshold: float = 0.5,
+    depth_error_factor: float = 50.0,
+) -> torch.Tensor:
+    """[H,W] bool mask of pixels that get new Gaussians (rule in the module docstring)."""
+    if not (silhouette.shape == depth_rend.shape == depth_obs.shape):
+        raise ShapeError(f"new_pixel_mask: shapes differ {list(silhouette.shape)}, "
+                         f"{list(depth_rend.shape)}, {list(depth_obs.shape)}")  # fmt: skip
+    valid = depth_obs > 0
+    mask = silhouette < sil_threshold
+    med = median_depth_error(silhouette, depth_rend, depth_obs, sil_threshold)
+    if math.isfinite(med):
+        err = (depth_obs - depth_rend).abs()
+        mask = mask | ((depth_obs < depth_rend) & (err > depth_error_factor * med))
+    return mask & valid
+
+
+def subsample_grid(
+    shape: tuple[int, int], step: int, offset: tuple[int, int] = (0, 0)
+) -> torch.Tensor:
+    """[H,W] bool, True at rows ``offset[0] + k step`` and columns ``offset[1] + k step``."""
+    h, w = shape
+    grid = torch.zeros(h, w, dtype=torch.bool)
+    if step <= 1:
+        grid[:] = True
+        return grid
+    grid[offset[0] % step :: step, offset[1] % step :: step] = True
+    return grid
+
+
+def seed_gaussians(
+    rgb: torch.Tensor,
+    depth: torch.Tensor,
+    mask: torch.Tensor,
+    pixel_object_ids: torch.Tensor,
+    camera: Camera,
+    pose: torch.Tensor,
+    *,
+    opacity: float = 0.5,
+    radius_scale: float = 1.0,
+    subsample: int = 1,
+) -> Gaussians:
+    """One Gaussian per True pixel of ``mask`` (rule in the module docstring).
+
+    rgb [H,W,3] float in [0,1]; depth [H,W] metres; mask [H,W] bool (already subsampled);
+    pixel_object_ids [H,W] int (0 = background); pose [4,4] camera-to-world.
+    """
+    hw = (camera.height, camera.width)
+    for name, t, shape in (("rgb", rgb, (*hw, 3)), ("depth", depth, hw), ("mask", mask, hw),
+                           ("pixel_object_ids", pixel_object_ids, hw)):  # fmt: skip
+        if tuple(t.shape) != shape:
+            raise ShapeError(f"seed_gaussians: {name} must be {list(shape)}, got {list(t.shape)}")
+    mask = mask & (depth > 0)
+    pts_c = unproject_depth(depth.float(), camera.fx, camera.fy, camera.cx, camera.cy)[mask]
+    means = transform_points(pose.float(), pts_c)
+    z = depth[mask].float()
+    f = 0.5 * (camera.fx + camera.fy)
+    radius = radius_scale * max(subsample, 1) * z / f
+    ids = pixel_object_ids[mask].long()
+    n = means.shape[0]
+    logit = math.log(opacity / (1.0 - opacity))
+    return Gaussians(
+        means=means.contiguous(),
+        log_radii=torch.log(radius),
+        opacity_logits=torch.full((n,), logit, dtype=torch.float32),
+        colors=rgb[mask].float().contiguous(),
+        features=instance_feature(ids).float(),
+        object_ids=ids,
+    )
+
+
+def frame_offset(index: int, step: int, seed: int = 0) -> tuple[int, int]:
+    """The subsampling grid offset of frame ``index`` (deterministic)."""
+    if step <= 1:
+        return (0, 0)
+    rng = np.random.default_rng([seed, index])
+    return int(rng.integers(step)), int(rng.integers(step))
