@@ -69,7 +69,9 @@ def draw_graph(g: nx.DiGraph, width: int = 1400) -> np.ndarray:
     """[H, W, 3] uint8 BGR image of the plan."""
     ids = object_ids(g)
     nodes = [node(g, i) for i in ids]
-    boxed = [n for n in nodes if np.all(np.isfinite(n.bbox_min)) and np.all(np.isfinite(n.bbox_max))]
+    boxed = [
+        n for n in nodes if np.all(np.isfinite(n.bbox_min)) and np.all(np.isfinite(n.bbox_max))
+    ]
     if boxed:
         lo = np.min([n.bbox_min[:2] for n in boxed], axis=0) - 0.3
         hi = np.max([n.bbox_max[:2] for n in boxed], axis=0) + 0.3

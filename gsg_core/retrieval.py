@@ -175,13 +175,23 @@ _LEAD = re.compile(
 _DET = re.compile(r"^(?:the|a|an|some|that|this|my|one|any)\s+")
 _TRAIL = re.compile(r"\s+(?:that|which|who)(?:\s+(?:is|are|was|sits|lies|stands))?$|\s+(?:is|are)$")
 SUPPORT_WORDS = (
-    "on top of", "sitting on", "lying on", "standing on", "resting on", "placed on", "put on",
-    "on", "upon", "atop", "inside of", "inside", "in", "within",
+    "on top of",
+    "sitting on",
+    "lying on",
+    "standing on",
+    "resting on",
+    "placed on",
+    "put on",
+    "on",
+    "upon",
+    "atop",
+    "inside of",
+    "inside",
+    "in",
+    "within",
 )
 NEAR_WORDS = ("next to", "close to", "beside", "near", "by")
-_REL = re.compile(
-    r"\s(" + "|".join(re.escape(w) for w in (*SUPPORT_WORDS, *NEAR_WORDS)) + r")\s"
-)
+_REL = re.compile(r"\s(" + "|".join(re.escape(w) for w in (*SUPPORT_WORDS, *NEAR_WORDS)) + r")\s")
 
 
 def _phrase(s: str) -> str:
@@ -327,8 +337,10 @@ def retrieve_hierarchical(
 ) -> tuple[list[Hit], str]:
     """(hits, note): anchors among parents, then targets among their children (module doc)."""
     if parsed.anchor is None or parsed.relation != "on":
-        why = "no support relation in the query" if parsed.relation is None else (
-            f"relation '{parsed.relation}' is not a support relation"
+        why = (
+            "no support relation in the query"
+            if parsed.relation is None
+            else (f"relation '{parsed.relation}' is not a support relation")
         )
         text = parsed.target if parsed.relation is None else f"{parsed.target} {parsed.anchor}"
         s = semantic_scores(qm, _embed(embedder, [text], qm)[0])

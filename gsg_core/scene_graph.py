@@ -362,7 +362,9 @@ def graph_from_dict(data: dict, where: str = "scene graph") -> nx.DiGraph:
         raise MapFormatError(f"{where}: not a node-link scene graph (needs 'nodes' and 'links')")
     meta = data.get("graph") or {}
     if meta.get("format") != GRAPH_FORMAT:
-        raise MapFormatError(f"{where}: format is {meta.get('format')!r}, expected {GRAPH_FORMAT!r}")
+        raise MapFormatError(
+            f"{where}: format is {meta.get('format')!r}, expected {GRAPH_FORMAT!r}"
+        )
     if meta.get("version") != GRAPH_VERSION:
         raise MapFormatError(
             f"{where}: version {meta.get('version')!r} is not supported (this gsg reads {GRAPH_VERSION})"

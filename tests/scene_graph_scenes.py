@@ -20,7 +20,12 @@ from gsg_core.gaussians import Gaussians, MapObject, ObjectTable
 ROOM = {
     1: ("table", "Asset", [((0.0, 0.0, 0.0), (1.0, 1.0, 0.75))], 0),
     2: ("desk", "Asset", [((2.0, 0.0, 0.0), (3.2, 0.6, 0.70))], 0),
-    3: ("sofa", "Asset", [((0.0, 3.0, 0.0), (2.0, 3.7, 0.45)), ((0.0, 3.7, 0.0), (2.0, 3.9, 0.85))], 0),
+    3: (
+        "sofa",
+        "Asset",
+        [((0.0, 3.0, 0.0), (2.0, 3.7, 0.45)), ((0.0, 3.7, 0.0), (2.0, 3.9, 0.85))],
+        0,
+    ),
     4: ("bed", "Asset", [((3.0, 2.0, 0.0), (5.0, 4.0, 0.55))], 0),
     5: ("shelf", "Asset", [((5.5, 0.0, 0.0), (6.0, 0.4, 1.80))], 0),
     6: ("picture", "Standalone", [((2.0, 4.48, 1.2), (2.8, 4.5, 1.8))], 0),
@@ -107,3 +112,69 @@ def room_table(
         )
     table.next_id = max(room) + 1
     return table
+
+
+def registry_with_test_plugins(vocab: Sequence[str]):
+    """The installed plugins plus a ``test_words`` embedder (a WordEmbedder over ``vocab``), and
+    stand-ins for default plugins another engineer has not landed yet (they cannot be built:
+    their factory raises), so that ``load_run_config`` resolves the default sections."""
+    from dataclasses import dataclass
+
+    from gsg_core import hookimpl
+    from gsg_core.config import DEFAULT_TYPES, PLUGIN_SECTIONS
+    from gsg_core.errors import PluginUnavailableError
+    from gsg_core.registry import PluginSpec, Registry
+
+    reg = Registry.load()
+
+    @dataclass
+    class NoOptions:
+        """No options."""
+
+    def unavailable(cfg):
+        raise PluginUnavailableError("stand-in of a default plugin that is not installed yet")
+
+    specs = {k: [] for k in PLUGIN_SECTIONS.values()}
+    specs["embedder"].append(
+        PluginSpec(
+            "test_words",
+            "embedder",
+            NoOptions,
+            lambda cfg: WordEmbedder(vocab),
+            "bag-of-words test embedder",
+        )  # fmt: skip
+    )
+    for section, name in DEFAULT_TYPES.items():
+        kind = PLUGIN_SECTIONS[section]
+        if name != "auto" and name not in reg.names(kind):
+            specs[kind].append(PluginSpec(name, kind, NoOptions, unavailable, "test stand-in"))
+    if not reg.names("renderer"):
+        specs["renderer"].append(PluginSpec("stand_in", "renderer", NoOptions, unavailable, "x"))
+
+    class TestPlugins:
+        @hookimpl
+        def gsg_register_sources(self):
+            return specs["source"]
+
+        @hookimpl
+        def gsg_register_detectors(self):
+            return specs["detector"]
+
+        @hookimpl
+        def gsg_register_segmenters(self):
+            return specs["segmenter"]
+
+        @hookimpl
+        def gsg_register_embedders(self):
+            return specs["embedder"]
+
+        @hookimpl
+        def gsg_register_renderers(self):
+            return specs["renderer"]
+
+        @hookimpl
+        def gsg_register_llms(self):
+            return specs["llm"]
+
+    reg.register_module(TestPlugins(), "tests", "tests")
+    return reg

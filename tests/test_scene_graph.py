@@ -26,8 +26,8 @@ from gsg_core.scene_graph import (
     node,
     on_edges,
     parent,
-    remove_object,
     reevaluate_edges,
+    remove_object,
     save_graph,
     support_parent,
     update_object,
@@ -67,7 +67,9 @@ def test_node_attributes_come_from_the_gaussians(graph):
     assert np.all(n.bbox_max <= [1.0, 1.0, 0.75]) and np.all(n.bbox_max > [0.95, 0.95, 0.7])
     g = room_gaussians()
     pts = g.means[g.object_ids == 1].double().numpy()
-    assert np.allclose(n.center, pts.mean(0)) and np.allclose(n.center, [0.5, 0.5, 0.375], atol=0.06)
+    assert np.allclose(n.center, pts.mean(0)) and np.allclose(
+        n.center, [0.5, 0.5, 0.375], atol=0.06
+    )
     assert np.allclose(n.bbox_max, np.percentile(pts, 98.0, axis=0))
     assert graph.nodes[ROOM_ID]["kind"] == "room"
 
@@ -164,8 +166,10 @@ def test_load_rejects_broken_graphs(graph, tmp_path):
     good = graph_to_dict(graph)
     cases = {
         "version": lambda d: d["graph"].update(version=99),
-        "room": lambda d: d.update(nodes=[n for n in d["nodes"] if n["id"] != 0],
-                                   links=[e for e in d["links"] if e["target"] != 0]),
+        "room": lambda d: d.update(
+            nodes=[n for n in d["nodes"] if n["id"] != 0],
+            links=[e for e in d["links"] if e["target"] != 0],
+        ),
         "parents": lambda d: d["links"].append({"source": 10, "target": 2, "relation": "on"}),
         "unknown": lambda d: d["links"].append({"source": 10, "target": 77, "relation": "on"}),
     }

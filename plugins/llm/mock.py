@@ -74,7 +74,10 @@ class MockLLM:
         self.calls.append(("classify", list(objects)))
         out = []
         for o in objects:
-            cat = next((self.categories[lb.lower()] for lb in o.labels if lb.lower() in self.categories), None)
+            cat = next(
+                (self.categories[lb.lower()] for lb in o.labels if lb.lower() in self.categories),
+                None,
+            )
             if cat is None:
                 if self.cfg.default_category is None:
                     raise LLMError(f"mock llm: no scripted category for labels {list(o.labels)}")
@@ -99,7 +102,9 @@ class MockLLM:
             return parse_query_rules(query)
         if "target" not in p:
             raise LLMError(f"mock llm: scripted parse of {query!r} has no 'target'")
-        return ParsedQuery(p["target"], p.get("anchor"), p.get("relation", "on" if p.get("anchor") else None))
+        return ParsedQuery(
+            p["target"], p.get("anchor"), p.get("relation", "on" if p.get("anchor") else None)
+        )
 
 
 PLUGIN_SPECS = [

@@ -106,7 +106,9 @@ def parse_json(content: str) -> Any:
     try:
         return json.loads(s)
     except json.JSONDecodeError as exc:
-        raise InvalidReply(f"the reply is not valid JSON ({exc.msg} at character {exc.pos})") from None
+        raise InvalidReply(
+            f"the reply is not valid JSON ({exc.msg} at character {exc.pos})"
+        ) from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -128,7 +130,9 @@ def validate_classes(content: str, objects: Sequence[ObjectLabels]) -> list[Obje
         if isinstance(idx, str) and idx.strip().isdigit():
             idx = int(idx)
         if not isinstance(idx, int) or idx not in want:
-            raise InvalidReply(f"objects[{i}] has idx {idx!r}, which is not one of the objects asked")
+            raise InvalidReply(
+                f"objects[{i}] has idx {idx!r}, which is not one of the objects asked"
+            )
         if idx in out:
             raise InvalidReply(f"object idx {idx} is answered twice")
         cat = it.get("category")
@@ -203,7 +207,10 @@ CLASSES_SCHEMA = {
 }
 CHOICE_SCHEMA = {
     "type": "object",
-    "properties": {"ids": {"type": "array", "items": {"type": "integer"}}, "reason": {"type": "string"}},
+    "properties": {
+        "ids": {"type": "array", "items": {"type": "integer"}},
+        "reason": {"type": "string"},
+    },
     "required": ["ids", "reason"],
     "additionalProperties": False,
 }
@@ -283,7 +290,9 @@ class OpenAICompatLLM:
         delay, last = self.cfg.backoff, ""
         attempts = self.cfg.max_retries + 1
         for attempt in range(attempts):
-            req = urllib.request.Request(self.url, data=data, headers=self._headers(), method="POST")
+            req = urllib.request.Request(
+                self.url, data=data, headers=self._headers(), method="POST"
+            )
             try:
                 with urllib.request.urlopen(req, timeout=self.cfg.timeout) as resp:
                     raw = resp.read()
@@ -297,13 +306,21 @@ class OpenAICompatLLM:
                 last = f"no reply within {self.cfg.timeout} s"
             except (urllib.error.URLError, ConnectionError, OSError) as exc:
                 reason = getattr(exc, "reason", exc)
-                last = f"timed out after {self.cfg.timeout} s" if isinstance(
-                    reason, TimeoutError
-                ) else f"connection failed: {reason}"
+                last = (
+                    f"timed out after {self.cfg.timeout} s"
+                    if isinstance(reason, TimeoutError)
+                    else f"connection failed: {reason}"
+                )
             if attempt + 1 < attempts:
                 wait = min(delay, self.cfg.backoff_max)
-                log.warning("llm %s: %s; retry %d/%d in %.1f s", self.url, last, attempt + 1,
-                            self.cfg.max_retries, wait)
+                log.warning(
+                    "llm %s: %s; retry %d/%d in %.1f s",
+                    self.url,
+                    last,
+                    attempt + 1,
+                    self.cfg.max_retries,
+                    wait,
+                )
                 time.sleep(wait)
                 delay *= 2
         raise LLMError(f"{self.url}: no usable reply after {attempts} attempts: {last}")
@@ -325,7 +342,10 @@ class OpenAICompatLLM:
     def ask(self, prompt: str, validate: Callable[[str], T], schema_name: str, schema: dict) -> T:
         """Send ``prompt``; validate the reply; on an invalid reply say why once and ask again."""
         messages = [
-            {"role": "system", "content": "You are a precise assistant that replies with JSON only."},
+            {
+                "role": "system",
+                "content": "You are a precise assistant that replies with JSON only.",
+            },
             {"role": "user", "content": prompt},
         ]
         error = ""
@@ -335,12 +355,20 @@ class OpenAICompatLLM:
                 return validate(content)
             except InvalidReply as exc:
                 error = str(exc)
-                log.warning("llm %s (%s): invalid reply (%s)%s", self.cfg.model, schema_name,
-                            error, "; asking again" if attempt == 0 else "")
+                log.warning(
+                    "llm %s (%s): invalid reply (%s)%s",
+                    self.cfg.model,
+                    schema_name,
+                    error,
+                    "; asking again" if attempt == 0 else "",
+                )
                 messages += [
                     {"role": "assistant", "content": content},
-                    {"role": "user", "content": f"Your reply is invalid: {error}. Reply again with "
-                     "JSON only, exactly in the form asked for."},
+                    {
+                        "role": "user",
+                        "content": f"Your reply is invalid: {error}. Reply again with "
+                        "JSON only, exactly in the form asked for.",
+                    },
                 ]
         raise LLMError(
             f"llm {self.cfg.model} at {self.url}: reply still invalid after one retry: {error}"
@@ -352,8 +380,13 @@ class OpenAICompatLLM:
         except LLMError as exc:
             if self.cfg.fallback is None:
                 raise
-            log.warning("llm %s failed (%s); answering %s with llm plugin '%s'", self.cfg.model,
-                        exc, what, self.cfg.fallback)
+            log.warning(
+                "llm %s failed (%s); answering %s with llm plugin '%s'",
+                self.cfg.model,
+                exc,
+                what,
+                self.cfg.fallback,
+            )
             return fallback(self.fallback_llm())
 
     def fallback_llm(self):
@@ -392,19 +425,29 @@ class OpenAICompatLLM:
     def choose_objects(self, query: str, objects: Sequence[ObjectSummary], top_k: int) -> list[int]:
         objs = list(objects)
         listing = "\n".join(
-            json.dumps({"id": o.id, "label": o.label, "category": o.category, "parent": o.parent,
-                        "center": list(o.center)})
+            json.dumps(
+                {
+                    "id": o.id,
+                    "label": o.label,
+                    "category": o.category,
+                    "parent": o.parent,
+                    "center": list(o.center),
+                }
+            )
             for o in objs
         )
         prompt = self.templates["retrieval"].substitute(
-            objects=listing, hierarchy=hierarchy_text(objs), query=query.replace('"', "'"),
+            objects=listing,
+            hierarchy=hierarchy_text(objs),
+            query=query.replace('"', "'"),
             top_k=top_k,
         )
         allowed = {o.id for o in objs}
         return self._or_fallback(
             "choose_objects",
-            lambda: self.ask(prompt, lambda c: validate_choice(c, allowed, top_k), "object_choice",
-                             CHOICE_SCHEMA),
+            lambda: self.ask(
+                prompt, lambda c: validate_choice(c, allowed, top_k), "object_choice", CHOICE_SCHEMA
+            ),
             lambda fb: fb.choose_objects(query, objs, top_k),
         )
 
