@@ -165,6 +165,35 @@ def read_query_map(
     return query_map_from_graph(g, features, str(d))
 
 
+def load_query_config(
+    map_dir: str | Path,
+    config_path: str | Path | None,
+    overrides: Sequence[str] = (),
+    registry=None,
+):
+    """The run config for querying a map: ``config_path`` + ``overrides``, where the embedder
+    section defaults to the one the map was built with (its manifest), so that query and object
+    features live in the same space."""
+    from gsg_core.config import apply_overrides, read_yaml, resolve
+    from gsg_core.registry import default_registry
+    from gsg_core.store import read_manifest
+
+    data = read_yaml(config_path) if config_path is not None else {}
+    origin = str(config_path) if config_path is not None else "<defaults>"
+    if "embedder" not in data:
+        try:
+            emb = read_manifest(map_dir).config.get("embedder")
+        except MapFormatError:
+            emb = None
+        if isinstance(emb, dict) and isinstance(emb.get("type"), str):
+            data["embedder"] = emb
+            origin += f" + embedder of {Path(map_dir) / 'manifest.json'}"
+    if overrides:
+        data = apply_overrides(data, list(overrides))
+        origin += " + --set"
+    return resolve(data, registry or default_registry(), origin)
+
+
 # ---------------------------------------------------------------------------------------------
 # the offline query parser
 

@@ -178,3 +178,20 @@ def registry_with_test_plugins(vocab: Sequence[str]):
 
     reg.register_module(TestPlugins(), "tests", "tests")
     return reg
+
+
+ROOM_VOCAB = sorted({w for v in ROOM.values() for w in v[0].split()})
+"""Vocabulary of the room's labels (the WordEmbedder that room_table uses by default)."""
+
+
+def save_room_map(path, room: dict = ROOM, with_graph: bool = True, embedder_type: str = "test_words",
+                  table=None):  # fmt: skip
+    """Write the room as a format-v1 map (gsg_core.store.save_map) and return its path."""
+    from gsg_core.scene_graph import GraphConfig, build_scene_graph, graph_to_dict
+    from gsg_core.store import save_map
+
+    table = table or room_table(room)
+    gauss = room_gaussians(room)
+    graph = graph_to_dict(build_scene_graph(table, gauss, GraphConfig())) if with_graph else None
+    return save_map(path, gauss, table, frames_seen=1, graph=graph,
+                    config={"embedder": {"type": embedder_type}})  # fmt: skip

@@ -1,0 +1,71 @@
+"""gsg eval retrieval: R@1/R@2/R@3 of the retrieval modes on a queries file."""
+
+from __future__ import annotations
+
+import argparse
+
+from gsg_core.cli.common import add_config_args, add_json_arg, emit_json
+from gsg_core.evaluation.retrieval import (
+    evaluate_retrieval,
+    load_ground_truth,
+    load_queries,
+    match_ground_truth,
+)
+from gsg_core.pipeline import build_one
+from gsg_core.retrieval import MODES, load_query_config, read_query_map
+
+HELP = "retrieval recall (R@1, R@2, R@3) per query type and mode"
+DESCRIPTION = """Evaluate text queries against a map.
+
+The queries file has one JSON object per line:
+  {"query": "the pillow on the sofa", "type": "hierarchical", "targets": [13]}
+Integer targets are map object ids, or ground-truth ids when --gt gives the ground-truth objects
+(instances/objects.json of a gsg synth scene; matched to map objects by label and box); string
+targets are labels. A mode the configured LLM cannot serve (llm with the offline 'rules') is
+reported as unavailable with the reason.
+
+Example:
+  gsg eval retrieval maps/demo --queries data/demo/queries.jsonl --gt data/demo/instances/objects.json --json
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("map", help="map folder")
+    p.add_argument("--queries", required=True, metavar="FILE.jsonl", help="queries (JSON lines)")
+    p.add_argument("--gt", metavar="objects.json", help="ground-truth objects for integer targets")
+    p.add_argument("--modes", default=",".join(MODES), help="comma-separated modes (all three)")
+    add_config_args(p)
+    add_json_arg(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    queries = load_queries(args.queries)
+    config = load_query_config(args.map, args.config, args.overrides)
+    llm = build_one(config, "llm")
+    qmap = read_query_map(args.map, config.graph, llm)
+    embedder = build_one(config, "embedder") if set(modes) - {"llm"} else None
+    gt_match = None
+    if args.gt:
+        gt = load_ground_truth(args.gt)
+        gt_match = match_ground_truth(gt, qmap)
+    report = evaluate_retrieval(
+        qmap, queries, modes, embedder, llm, config.graph.retrieval, gt_match
+    )
+    report = {"map": str(args.map), "queries": str(args.queries), **report}
+    if gt_match is not None:
+        report["ground_truth_objects_matched"] = f"{len(gt_match)}/{len(gt)}"
+    if args.json:
+        emit_json(report)
+        return 0
+    print(f"{report['n_queries']} queries on {args.map}")
+    for mode, r in report["modes"].items():
+        if "unavailable" in r:
+            print(f"{mode:<13} unavailable: {r['unavailable']}")
+            continue
+        for t, v in [("all", r["all"]), *r["by_type"].items()]:
+            ks = "  ".join(f"R@{k} {v[f'R@{k}']:.3f}" for k in report["ks"])
+            print(f"{mode:<13} {t:<14} n={v['n']:<4} {ks}")
+        print(f"{mode:<13} latency mean {r['latency_ms']['mean']:.2f} ms, max "
+              f"{r['latency_ms']['max']:.2f} ms")  # fmt: skip
+    return 0

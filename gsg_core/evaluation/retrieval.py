@@ -1,0 +1,203 @@
+"""Retrieval evaluation: R@1, R@2, R@3 per query type and mode (``gsg eval retrieval``).
+
+Queries file: JSON lines ``{"query": str, "type": str, "targets": [id or label, ...]}``. A target
+that is an integer is an object id; a string is a label (any object with that label counts). With
+ground-truth objects (``--gt``, the ``instances/objects.json`` of a ``gsg synth`` scene) integer
+targets are ground-truth ids, matched to map objects first (:func:`match_ground_truth`), since the
+mapper numbers its objects itself.
+
+A query scores a hit at k when one of its top-k objects is a target.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gsg_core.errors import ConfigError, LLMError, MapFormatError
+from gsg_core.retrieval import MODES, QueryMap, RetrievalConfig, retrieve
+
+log = logging.getLogger(__name__)
+
+KS = (1, 2, 3)
+
+
+@dataclass(frozen=True)
+class QuerySpec:
+    """One line of a queries file."""
+
+    query: str
+    type: str
+    targets: tuple[int | str, ...]
+    line: int
+
+
+@dataclass(frozen=True)
+class GtObject:
+    """A ground-truth object (instances/objects.json of a synthetic scene)."""
+
+    id: int
+    label: str
+    category: str | None
+    parent: int | None
+    center: np.ndarray
+    bbox_min: np.ndarray
+    bbox_max: np.ndarray
+
+
+def load_queries(path: str | Path) -> list[QuerySpec]:
+    """Read a JSON-lines queries file; ConfigError naming file and line for a bad line."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"queries file not found: {p}")
+    out = []
+    for n, raw in enumerate(p.read_text(encoding="utf-8").splitlines(), start=1):
+        if not raw.strip():
+            continue
+        try:
+            d = json.loads(raw)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{p}:{n}: not valid JSON: {exc.msg}") from None
+        if not isinstance(d, dict) or not isinstance(d.get("query"), str):
+            raise ConfigError(f'{p}:{n}: expected {{"query": str, "type": str, "targets": [...]}}')
+        targets = d.get("targets")
+        if not isinstance(targets, list) or not targets:
+            raise ConfigError(f"{p}:{n}: 'targets' must be a non-empty list of ids or labels")
+        for t in targets:
+            if isinstance(t, bool) or not isinstance(t, (int, str)):
+                raise ConfigError(f"{p}:{n}: target {t!r} is neither an id nor a label")
+        out.append(QuerySpec(d["query"], str(d.get("type", "all")), tuple(targets), n))
+    if not out:
+        raise ConfigError(f"{p}: no queries")
+    return out
+
+
+def load_ground_truth(path: str | Path) -> dict[int, GtObject]:
+    """``{"<id>": {"label", "category", "parent", "center", "bbox_min", "bbox_max"}}``."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MapFormatError(f"ground-truth objects {p}: cannot read: {exc}") from None
+    if not isinstance(data, dict):
+        raise MapFormatError(f"{p}: expected an object of id -> object")
+    out = {}
+    for k, v in data.items():
+        try:
+            out[int(k)] = GtObject(
+                int(k),
+                str(v["label"]),
+                v.get("category"),
+                None if v.get("parent") is None else int(v["parent"]),
+                np.asarray(v["center"], dtype=np.float64),
+                np.asarray(v["bbox_min"], dtype=np.float64),
+                np.asarray(v["bbox_max"], dtype=np.float64),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise MapFormatError(f"{p}: object {k!r}: {type(exc).__name__}: {exc}") from None
+    return out
+
+
+def match_ground_truth(
+    gt: dict[int, GtObject], qm: QueryMap, margin: float = 0.1
+) -> dict[int, int]:
+    """Ground-truth id -> map object id: the map object with the same label whose centre lies in
+    the ground-truth box grown by ``margin`` (m), nearest to its centre. Unmatched ids are left
+    out."""
+    out = {}
+    labels = np.array([lb.lower() for lb in qm.labels])
+    for gid, g in gt.items():
+        rows = np.nonzero(labels == g.label.lower())[0]
+        if len(rows) == 0:
+            continue
+        c = qm.centers[rows]
+        inside = np.all((c >= g.bbox_min - margin) & (c <= g.bbox_max + margin), axis=1)
+        rows = rows[inside & np.all(np.isfinite(c), axis=1)]
+        if len(rows):
+            d = np.linalg.norm(qm.centers[rows] - g.center, axis=1)
+            out[gid] = int(qm.ids[rows[int(np.argmin(d))]])
+    return out
+
+
+def target_ids(spec: QuerySpec, qm: QueryMap, gt_match: dict[int, int] | None) -> set[int]:
+    """Map object ids that count as a hit for ``spec``."""
+    ids: set[int] = set()
+    for t in spec.targets:
+        if isinstance(t, str):
+            ids.update(
+                int(i) for i, lb in zip(qm.ids, qm.labels, strict=True) if lb.lower() == t.lower()
+            )
+        elif gt_match is not None:
+            if t in gt_match:
+                ids.add(gt_match[t])
+        elif t in qm.row:
+            ids.add(int(t))
+    return ids
+
+
+def _recalls(hits: list[list[bool]], ks: Sequence[int]) -> dict:
+    n = len(hits)
+    out: dict = {"n": n}
+    for k in ks:
+        out[f"R@{k}"] = (sum(h[k - 1] for h in hits) / n) if n else None
+    return out
+
+
+def evaluate_retrieval(
+    qm: QueryMap,
+    queries: Sequence[QuerySpec],
+    modes: Sequence[str],
+    embedder=None,
+    llm=None,
+    cfg: RetrievalConfig | None = None,
+    gt_match: dict[int, int] | None = None,
+    ks: Sequence[int] = KS,
+) -> dict:
+    """R@k per mode and query type, plus per-mode latency (ms, excluding loading)."""
+    for m in modes:
+        if m not in MODES:
+            raise ConfigError(f"unknown retrieval mode {m!r}; modes: {', '.join(MODES)}")
+    top = max(ks)
+    targets = [target_ids(q, qm, gt_match) for q in queries]
+    report: dict = {
+        "n_queries": len(queries),
+        "ks": list(ks),
+        "queries_without_target_in_map": sum(1 for t in targets if not t),
+        "modes": {},
+    }
+    for mode in modes:
+        per_type: dict[str, list[list[bool]]] = {}
+        all_hits, times, errors, first_error = [], [], 0, ""
+        for q, want in zip(queries, targets, strict=True):
+            try:
+                res = retrieve(qm, q.query, mode, top, embedder, llm, cfg)  # type: ignore[arg-type]
+                got = [h.id for h in res.hits]
+                times.append(res.seconds)
+            except LLMError as exc:
+                errors += 1
+                first_error = first_error or str(exc)
+                got = []
+            h = [any(i in want for i in got[:k]) for k in range(1, top + 1)]
+            all_hits.append(h)
+            per_type.setdefault(q.type, []).append(h)
+        if errors == len(queries):
+            report["modes"][mode] = {"unavailable": first_error}
+            continue
+        entry = {
+            "all": _recalls(all_hits, ks),
+            "by_type": {t: _recalls(v, ks) for t, v in sorted(per_type.items())},
+            "errors": errors,
+            "latency_ms": {
+                "mean": 1000 * float(np.mean(times)) if times else None,
+                "max": 1000 * float(np.max(times)) if times else None,
+            },
+        }
+        if errors:
+            entry["first_error"] = first_error
+        report["modes"][mode] = entry
+    return report
