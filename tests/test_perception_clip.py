@@ -150,6 +150,9 @@ def test_missing_files_and_bad_names(tiny, tmp_path):
     assert "gone.bin" in str(e.value) and "docs/models.md" in str(e.value)
     with pytest.raises(ModelError, match="not an open_clip model folder"):
         ClipEmbedder(ClipConfig(model_name=f"local-dir:{tmp_path}", device="cpu"))
+    (tmp_path / "open_clip_config.json").write_text("{}")
+    with pytest.raises(ModelError, match="no weights"):
+        ClipEmbedder(ClipConfig(model_name=f"local-dir:{tmp_path}", device="cpu"))
     with pytest.raises(ModelError, match="unknown open_clip architecture"):
         ClipEmbedder(ClipConfig(model_name="No-Such-Model", pretrained=str(ckpt), device="cpu"))
     with pytest.raises(ModelError, match="model_config"):

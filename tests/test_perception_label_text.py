@@ -45,6 +45,10 @@ def test_related_labels_share_features():
     assert cos("bookshelf", "book shelf") > 0.02  # letters only: weakly related
     assert abs(cos("cup", "sofa")) < 0.15
     assert abs(cos("bottle", "window")) < 0.15
+    labels = "table desk cabinet sofa bed shelf counter book cup bottle bowl laptop pillow".split()
+    feats = np.stack([text_feature(w, cfg) for w in labels])
+    sims = np.abs(feats @ feats.T)[np.triu_indices(len(labels), 1)]
+    assert sims.max() < 0.35 and np.median(sims) < 0.05  # hash collisions stay small
     assert cos("coffee table", "table") > cos("coffee table", "coffee mug")
 
 
@@ -86,7 +90,7 @@ def test_text_and_detection_features_agree():
     # a semantic query ranks the right label first
     scores = np.stack([d.feature for d in dets[1:]]) @ emb.embed_text(["the cups"])[0]
     assert np.argmax(scores) == 1
-    assert emb.embed_text([]).shape == (0, 256)
+    assert emb.embed_text([]).shape == (0, 1024)
     with pytest.raises(ConfigError):
         emb.embed_text("cup")
 

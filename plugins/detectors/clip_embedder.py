@@ -151,6 +151,13 @@ class ClipEmbedder:
                     f"open_clip_config.json (with model_cfg) and the weights "
                     f"(open_clip_pytorch_model.bin or .safetensors); see {DOCS}"
                 )
+            weights = [f for f in folder.iterdir() if f.suffix in CHECKPOINT_SUFFIXES]
+            if not weights:
+                raise ModelError(
+                    f"clip: {folder} has open_clip_config.json but no weights file "
+                    f"({', '.join(CHECKPOINT_SUFFIXES)}); open_clip would start from random "
+                    f"weights. See {DOCS}"
+                )
             pretrained = None
         else:
             if name.replace("/", "-") not in open_clip.list_models():

@@ -11,8 +11,8 @@ query) becomes a bag of hashed features, summed and L2-normalised into ``dim`` n
 - the character n-grams (``ngram`` long, with word-boundary markers) of every word, with weight
   ``char_weight``, so that spelling variants ("bookshelf" / "book shelf") overlap.
 
-Each feature is hashed with BLAKE2b (independent of Python's per-process hash seed) to an index
-and a sign. The same function embeds detection labels and text queries, so a semantic query
+Each feature is hashed with BLAKE2b (independent of Python's per-process hash seed) to
+``hashes`` (index, sign) pairs. The same function embeds detection labels and text queries, so a semantic query
 "coffee table" ranks "table" objects above "cup" objects. It knows nothing of meaning beyond
 shared words and letters: "sofa" and "couch" are unrelated to it (docs/perception.md).
 """
@@ -43,18 +43,23 @@ _WORD = re.compile(r"[a-z0-9]+")
 class LabelTextConfig:
     """Options of the ``label_text`` embedder."""
 
-    dim: int = 256
-    """Feature dimension (hash buckets)."""
+    dim: int = 1024
+    """Feature dimension (hash buckets); CLIP ViT-H-14's is also 1024."""
     char_weight: float = 0.5
     """Weight of each word's character n-grams relative to the whole word."""
     head_weight: float = 1.0
     """Extra weight of the last content word (the head noun of a compound like 'coffee table')."""
     ngram: int = 3
     """Length of the character n-grams (with '<' and '>' marking the word boundaries)."""
+    hashes: int = 2
+    """Buckets per feature (each with its own hash and sign), so that one collision between two
+    unrelated words costs 1/hashes of similarity instead of all of it."""
 
     def __post_init__(self) -> None:
         if self.dim < 8:
             raise ValueError(f"dim must be at least 8, got {self.dim}")
+        if self.hashes < 1:
+            raise ValueError(f"hashes must be at least 1, got {self.hashes}")
         if self.ngram < 2:
             raise ValueError(f"ngram must be at least 2, got {self.ngram}")
         if self.char_weight < 0 or self.head_weight < 0:
@@ -80,9 +85,14 @@ def content_words(text: str) -> list[str]:
     return [singular(w) for w in words if w not in STOP_WORDS]
 
 
-def _bucket(token: str, dim: int) -> tuple[int, float]:
-    h = int.from_bytes(hashlib.blake2b(token.encode("utf-8"), digest_size=8).digest(), "little")
-    return (h >> 1) % dim, (1.0 if h & 1 else -1.0)
+def _buckets(token: str, dim: int, k: int) -> list[tuple[int, float]]:
+    """``k`` (index, sign) pairs for ``token``: BLAKE2b of the token, 4 bytes per pair."""
+    digest = hashlib.blake2b(token.encode("utf-8"), digest_size=4 * k).digest()
+    out = []
+    for j in range(k):
+        h = int.from_bytes(digest[4 * j : 4 * j + 4], "little")
+        out.append(((h >> 1) % dim, 1.0 if h & 1 else -1.0))
+    return out
 
 
 def text_feature(text: str, cfg: LabelTextConfig) -> np.ndarray:
@@ -94,8 +104,9 @@ def text_feature(text: str, cfg: LabelTextConfig) -> np.ndarray:
     v = np.zeros(cfg.dim, dtype=np.float64)
 
     def add(token: str, weight: float) -> None:
-        i, s = _bucket(token, cfg.dim)
-        v[i] += s * weight
+        w = weight / np.sqrt(cfg.hashes)
+        for i, s in _buckets(token, cfg.dim, cfg.hashes):
+            v[i] += s * w
 
     if not words:
         add("w:<empty>", 1.0)
@@ -106,10 +117,10 @@ def text_feature(text: str, cfg: LabelTextConfig) -> np.ndarray:
         for g in grams:
             add("c:" + g, cfg.char_weight / np.sqrt(len(grams)))
     if words and cfg.head_weight > 0:
-        add("w:" + words[-1], cfg.head_weight)
+        add("h:" + words[-1], cfg.head_weight)
     n = np.linalg.norm(v)
     if n == 0:  # all contributions cancelled in the buckets (possible only for tiny dims)
-        v[_bucket("w:<empty>", cfg.dim)[0]] = 1.0
+        v[_buckets("w:<empty>", cfg.dim, 1)[0][0]] = 1.0
         n = 1.0
     return (v / n).astype(np.float32)
 
