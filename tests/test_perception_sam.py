@@ -124,3 +124,75 @@ def test_missing_and_wrong_files(tmp_path):
     assert "wrong.onnx" in msg and "point_coords" in msg and "low_res_masks" in msg
     with pytest.raises(ModelError, match="encoder"):
         SamSegmenter(SamConfig(encoder=wrong, decoder=dec))
+
+
+def test_mask_choice_with_several_masks(tmp_path):
+    import torch
+    from perception_fakes import _export
+
+    class ThreeMasks(torch.nn.Module):
+        """M = 3 low-res masks: left third, middle third, right third; IoUs 0.2, 0.9, 0.5."""
+
+        def forward(
+            self,
+            image_embeddings,
+            point_coords,
+            point_labels,
+            mask_input,
+            has_mask_input,
+            orig_im_size,
+        ):
+            unused = 0.0 * (
+                image_embeddings.sum()
+                + point_coords.sum()
+                + point_labels.sum()
+                + mask_input.sum()
+                + has_mask_input.sum()
+                + orig_im_size.sum()
+            )
+            cols = torch.arange(256, dtype=torch.float32)[None, :].expand(256, 256)
+            masks = (
+                torch.stack(
+                    [
+                        (cols < 85).float(),
+                        ((cols >= 85) & (cols < 170)).float(),
+                        (cols >= 170).float(),
+                    ]
+                )
+                * 20.0
+                - 10.0
+                + unused
+            )
+            iou = torch.tensor([[0.2, 0.9, 0.5]]) + unused
+            return masks[None], iou, masks[None]
+
+    enc, _ = build_sam(tmp_path, "sam")
+    dec = tmp_path / "three.onnx"
+    args = (
+        torch.zeros(1, 256, 64, 64),
+        torch.zeros(1, 3, 2),
+        torch.zeros(1, 3),
+        torch.zeros(1, 1, 256, 256),
+        torch.zeros(1),
+        torch.tensor([100.0, 100.0]),
+    )
+    _export(
+        ThreeMasks(),
+        args,
+        dec,
+        [
+            "image_embeddings",
+            "point_coords",
+            "point_labels",
+            "mask_input",
+            "has_mask_input",
+            "orig_im_size",
+        ],
+        ["masks", "iou_predictions", "low_res_masks"],
+    )
+    frame = _frame(synthetic_rgb(100, 100, (10, 10, 20, 20)))  # square: no padding
+    for choice, cols, iou in [("first", slice(0, 33), 0.2), ("best_iou", slice(34, 66), 0.9)]:
+        seg = SamSegmenter(SamConfig(encoder=enc, decoder=dec, mask_choice=choice))
+        (d,) = seg.segment(frame, [Detection(box=np.array([0, 0, 50, 50]), label="a", score=1.0)])
+        assert d.mask[:, cols].all() and np.count_nonzero(d.mask) < 40 * 100
+        assert d.extras["sam_iou"] == pytest.approx(iou)
