@@ -68,3 +68,17 @@ def classify_objects(
         obj.category = c.category
         obj.name = c.name or obj.label
     return [by_idx[int(o.id)] for o in objs]
+
+
+def classify_and_build(table, gaussians, llm: LLMClassifier, cfg, reclassify: bool = False):
+    """The scene graph of a map, ready for ``store.save_map(graph=graph_to_dict(...))``.
+
+    Objects without a category (every object with ``reclassify``) are classified by ``llm``
+    first; then :func:`gsg_core.scene_graph.build_scene_graph` with ``cfg`` (a GraphConfig).
+    """
+    from gsg_core.scene_graph import build_scene_graph
+
+    todo = [o for o in table if reclassify or o.category is None]
+    if todo:
+        classify_objects(todo, llm)
+    return build_scene_graph(table, gaussians, cfg)

@@ -46,13 +46,14 @@ class _Labels:
     def __init__(self, w: int, h: int) -> None:
         self.w, self.h, self.boxes = w, h, []
 
-    def place(self, text: str, anchors: list[tuple[int, int]], scale: float) -> tuple | None:
+    def place(self, text: str, anchors: list[tuple[int, int]], scale: float) -> tuple:
         (tw, th), base = cv2.getTextSize(text, FONT, scale, 1)
         pad = 3
         bw, bh = tw + 2 * pad, th + base + 2 * pad
         for ax, ay in anchors:
             for dx, dy in ((0, 0), (0, -bh - 2), (0, bh + 2), (bw // 2 + 4, 0), (-bw // 2 - 4, 0),
-                           (0, -2 * bh - 4), (0, 2 * bh + 4)):  # fmt: skip
+                           (0, -2 * bh - 4), (0, 2 * bh + 4), (bw + 8, 0), (-bw - 8, 0),
+                           (bw // 2 + 4, -bh - 2), (-bw // 2 - 4, bh + 2)):  # fmt: skip
                 x0, y0 = ax - bw // 2 + dx, ay - bh // 2 + dy
                 r = (x0, y0, x0 + bw, y0 + bh)
                 if r[0] < 0 or r[1] < 0 or r[2] >= self.w or r[3] >= self.h:
@@ -62,7 +63,13 @@ class _Labels:
                     continue
                 self.boxes.append(r)
                 return r, (x0 + pad, y0 + pad + th)
-        return None
+        # nowhere free: overlap rather than hide the label (clamped into the image)
+        ax, ay = anchors[0]
+        x0 = min(max(ax - bw // 2, 0), self.w - bw - 1)
+        y0 = min(max(ay - bh // 2, 0), self.h - bh - 1)
+        r = (x0, y0, x0 + bw, y0 + bh)
+        self.boxes.append(r)
+        return r, (x0 + pad, y0 + pad + th)
 
 
 def draw_graph(g: nx.DiGraph, width: int = 1400) -> np.ndarray:
@@ -118,9 +125,7 @@ def draw_graph(g: nx.DiGraph, width: int = 1400) -> np.ndarray:
             anchors = [(c[0], ymax + 12), (c[0], ymin - 12), c]
         else:
             anchors = [(c[0], ymin + 12), c, (c[0], ymax - 12)]
-        plate = labels.place(f"{n.label} #{n.id}", anchors, 0.5)
-        if plate is not None:
-            placed[n.id] = plate
+        placed[n.id] = labels.place(f"{n.label} #{n.id}", anchors, 0.5)
     for u, v, r in g.edges(data="relation"):
         if r == ON and u in center_px and v in center_px:
             a = center_px[u]
@@ -175,7 +180,7 @@ def render_graph_png(map_dir_or_graph: nx.DiGraph | str | Path, out_path: str | 
     """Draw the scene graph of a map folder, a scene_graph.json file or a graph; write the PNG
     atomically; return its path."""
     img = draw_graph(_graph_of(map_dir_or_graph), width)
-    ok, buf = cv2.imencode(".png", img)
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 9])
     if not ok:
         raise MapFormatError(f"could not encode the graph picture for {out_path}")
     return atomic_write_bytes(out_path, buf.tobytes())

@@ -99,3 +99,20 @@ def test_rules_is_the_default_and_configurable():
     assert llm.category("gizmo") == "Standalone"
     with pytest.raises(ConfigError, match="default_category"):
         load_run_config(None, ["llm.default_category=Big"], registry=reg)
+
+
+def test_classify_and_build_only_asks_for_unclassified_objects():
+    from gsg_plugins.llm.mock import MockConfig, MockLLM
+    from scene_graph_scenes import room_gaussians, true_on_edges
+
+    from gsg_core.classify import classify_and_build
+    from gsg_core.scene_graph import GraphConfig, on_edges
+
+    table = room_table(with_categories=False)
+    for i in (1, 2, 3, 4, 5):
+        table[i].category = "Asset"
+    mock = MockLLM(MockConfig(categories={"picture": "Standalone", "stool": "Standalone"}))
+    g = classify_and_build(table, room_gaussians(), mock, GraphConfig())
+    ((kind, asked),) = mock.calls
+    assert {o.idx for o in asked} == set(ROOM) - {1, 2, 3, 4, 5}
+    assert on_edges(g) == true_on_edges()
