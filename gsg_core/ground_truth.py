@@ -6,7 +6,7 @@ ground truth, e.g. the synthetic one, returns from ``source.ground_truth()``).
 
 Files (written by :func:`write_replica_sequence`, read by the ``read_*`` functions)::
 
-    DIR/results/frame000000.jpg      RGB, JPEG quality 95
+    DIR/results/frame000000.jpg      RGB, JPEG quality 95, 4:4:4 chroma
     DIR/results/depth000000.png      uint16, metres x 6553.5 (0 = invalid)
     DIR/traj.txt                     one camera-to-world 4x4 per line, row-major, 16 numbers
     DIR/cam_params.json              {"camera": {"w", "h", "fx", "fy", "cx", "cy", "scale"}}
@@ -455,6 +455,10 @@ def write_replica_sequence(
 
     out_dir = Path(out_dir)
     counts = {"frames": 0, "queries": 0}
+    # 4:4:4 chroma: with the default 4:2:0 subsampling the files alone would cap PSNR at ~34 dB
+    jpeg_params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)]
+    if hasattr(cv2, "IMWRITE_JPEG_SAMPLING_FACTOR"):
+        jpeg_params += [cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444]
 
     def build(tmp: Path) -> None:
         (tmp / "results").mkdir(parents=True)

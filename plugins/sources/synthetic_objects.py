@@ -449,7 +449,7 @@ def build_floor_lamp(rng: np.random.Generator) -> Shape:
 
 
 def build_book(rng: np.random.Generator) -> Shape:
-    w, d, h = rng.uniform(0.14, 0.2), rng.uniform(0.2, 0.26), rng.uniform(0.025, 0.05)
+    w, d, h = rng.uniform(0.16, 0.22), rng.uniform(0.22, 0.28), rng.uniform(0.03, 0.06)
     c0 = rand_color(rng, (0.3, 0.85), (0.25, 0.85))
     c1 = rand_color(rng, (0.1, 0.6), (0.7, 0.95))
     t = tex(rng, "book", [c0, c1], d, band=rng.uniform(-0.05, 0.06))
@@ -457,7 +457,7 @@ def build_book(rng: np.random.Generator) -> Shape:
 
 
 def build_cup(rng: np.random.Generator) -> Shape:
-    r, h = rng.uniform(0.04, 0.05), rng.uniform(0.09, 0.12)
+    r, h = rng.uniform(0.045, 0.055), rng.uniform(0.1, 0.13)
     t = patterned(rng)
     return Shape(
         [
@@ -470,7 +470,7 @@ def build_cup(rng: np.random.Generator) -> Shape:
 
 
 def build_bottle(rng: np.random.Generator) -> Shape:
-    r, h = rng.uniform(0.032, 0.042), rng.uniform(0.18, 0.25)
+    r, h = rng.uniform(0.038, 0.048), rng.uniform(0.22, 0.28)
     glass = tex(rng, "plain", [rand_color(rng, (0.4, 0.9), (0.2, 0.6))], 0.03)
     label = tex(
         rng, "stripes", [rand_color(rng, (0.1, 0.5), (0.8, 1.0)), rand_color(rng)], 0.02, axis=2
@@ -487,7 +487,7 @@ def build_bottle(rng: np.random.Generator) -> Shape:
 
 
 def build_bowl(rng: np.random.Generator) -> Shape:
-    r, h = rng.uniform(0.08, 0.11), rng.uniform(0.05, 0.07)
+    r, h = rng.uniform(0.09, 0.12), rng.uniform(0.06, 0.08)
     t = patterned(rng)
     parts = [cyl((0, 0, 0.006), r * 0.55, 0.006, t), sph((0, 0, h), (r, r, h - 0.01), t)]
     return Shape(parts, (r, r), h)
@@ -563,7 +563,7 @@ def build_box(rng: np.random.Generator) -> Shape:
 
 
 def build_vase(rng: np.random.Generator) -> Shape:
-    r, h = rng.uniform(0.05, 0.075), rng.uniform(0.2, 0.3)
+    r, h = rng.uniform(0.055, 0.08), rng.uniform(0.22, 0.32)
     t = patterned(rng)
     parts = [
         cyl((0, 0, h * 0.2), r * 0.8, h * 0.2, t),

@@ -13,6 +13,7 @@ import numpy as np
 from gsg_core.geometry import look_at_np
 
 HEIGHT_RANGE = (1.2, 1.7)
+MAX_PITCH = np.deg2rad(45.0)
 
 
 def _smooth_noise(
@@ -43,7 +44,7 @@ def loop_trajectory(
     """[n,4,4] camera-to-world poses (OpenCV camera, world z up) of one handheld loop."""
     sx, sy = float(room_size[0]), float(room_size[1])
     ax, ay = max(sx / 2 - margin, 0.3), max(sy / 2 - margin, 0.3)
-    tx, ty = sx / 2 - 0.35, sy / 2 - 0.35  # the furniture line the camera looks at
+    tx, ty = sx / 2 - 0.1, sy / 2 - 0.1  # the camera looks at the walls' foot, over the furniture
     s = np.arange(n) / max(n, 1)
     sign = -1.0 if reverse else 1.0
     theta = rng.uniform(0, 2 * np.pi) + sign * 2 * np.pi * s
@@ -51,18 +52,33 @@ def loop_trajectory(
     mid, amp = (lo + hi) / 2, (hi - lo) / 2 - 0.04
     height = mid + amp * np.sin(2 * np.pi * rng.uniform(1.5, 2.5) * s + rng.uniform(0, 2 * np.pi))
     height = np.clip(height + _smooth_noise(n, rng, 0.015, cycles=(4, 12)), lo, hi)
-    px = ax * np.cos(theta) + _smooth_noise(n, rng, 0.03, cycles=(3, 9))
-    py = ay * np.sin(theta) + _smooth_noise(n, rng, 0.03, cycles=(3, 9))
-    # look-around: the target's angle leads the camera's by 0 (outward) .. ~170 deg (across)
+    # a rounded rectangle (superellipse of degree 4) gets closer to the corners than an ellipse;
+    # it is walked at constant speed (resampled by arc length)
+    dense = np.linspace(0, 2 * np.pi, 4001)
+    c, sn = np.cos(dense), np.sin(dense)
+    curve = np.stack(
+        [ax * np.sign(c) * np.sqrt(np.abs(c)), ay * np.sign(sn) * np.sqrt(np.abs(sn))], 1
+    )
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(curve, axis=0), axis=1))])
+    frac = (theta - theta[0]) / (2 * np.pi) + (theta[0] % (2 * np.pi)) / (2 * np.pi)
+    pos_arc = (frac % 1.0) * arc[-1]
+    px = np.interp(pos_arc, arc, curve[:, 0]) + _smooth_noise(n, rng, 0.03, cycles=(3, 9))
+    py = np.interp(pos_arc, arc, curve[:, 1]) + _smooth_noise(n, rng, 0.03, cycles=(3, 9))
+    # look-around: the target's angle leads the camera's by ~10 deg (the wall beside it, close-up)
+    # to ~170 deg (across the room); the profile lingers near the close-up end
     phase = rng.uniform(0, 2 * np.pi)
-    delta = np.deg2rad(85.0) * (1.0 - np.cos(2 * np.pi * sweeps * s + phase)) + np.deg2rad(5.0)
+    g = ((1.0 - np.cos(2 * np.pi * sweeps * s + phase)) / 2) ** 1.5
+    delta = np.deg2rad(10.0) + np.deg2rad(160.0) * g
     target_ang = theta + sign * delta + _smooth_noise(n, rng, np.deg2rad(4.0), cycles=(5, 15))
-    tgt_z = 0.55 + 0.25 * np.sin(2 * np.pi * rng.uniform(2, 4) * s + rng.uniform(0, 2 * np.pi))
+    tgt_z = 0.65 + 0.2 * np.sin(2 * np.pi * rng.uniform(2, 4) * s + rng.uniform(0, 2 * np.pi))
     roll = _smooth_noise(n, rng, np.deg2rad(2.5), cycles=(3, 10))
     poses = np.empty((n, 4, 4))
     for i in range(n):
         eye = np.array([px[i], py[i], height[i]])
         target = np.array([tx * np.cos(target_ang[i]), ty * np.sin(target_ang[i]), tgt_z[i]])
+        # never steeper than MAX_PITCH down: raise the target if it is too close below
+        horiz = np.linalg.norm(target[:2] - eye[:2])
+        target[2] = max(target[2], eye[2] - horiz * np.tan(MAX_PITCH))
         T = look_at_np(eye, target)
         c, sn = np.cos(roll[i]), np.sin(roll[i])
         T[:3, :3] = T[:3, :3] @ np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
