@@ -70,7 +70,12 @@ class QueryMap:
     features: np.ndarray
     graph: nx.DiGraph
     source: str = "<memory>"
-    row: dict[int, int] = field(default_factory=dict)
+    row: dict[int, int] = field(default_factory=dict, init=False)
+    """object id -> row."""
+    parents: np.ndarray = field(default=None, init=False)  # type: ignore[assignment]
+    """[K] int64 parent id of each row (0 = the room)."""
+    kids: dict[int, list[int]] = field(default_factory=dict, init=False)
+    """parent id -> rows of its children."""
 
     def __post_init__(self) -> None:
         k = len(self.ids)
@@ -81,7 +86,7 @@ class QueryMap:
         self.row = {int(i): r for r, i in enumerate(self.ids)}
         # parents [K]: parent id of each object (0 = room); children rows per parent id
         self.parents = np.array([parent(self.graph, int(i)) for i in self.ids], dtype=np.int64)
-        self.kids: dict[int, list[int]] = {}
+        self.kids = {}
         for r, p in enumerate(self.parents):
             self.kids.setdefault(int(p), []).append(r)
 
@@ -392,7 +397,8 @@ def retrieve_hierarchical(
     first = _ranked(combined, child_rows)
     hits = [_hit(qm, r, combined[r], "hierarchical") for r in first[:top_k]]
     if len(hits) < top_k:
-        rest = [r for r in _ranked(s_t) if r not in set(first)]
+        done = set(first)
+        rest = [r for r in _ranked(s_t) if r not in done]
         hits += [_hit(qm, r, s_t[r], "fallback") for r in rest[: top_k - len(hits)]]
     return hits, ""
 
