@@ -473,11 +473,7 @@ def write_replica_sequence(
             traj.append(format_pose_line(true_pose))
             odo.append(format_pose_line(fr.pose if fr.pose is not None else true_pose))
             bgr = np.ascontiguousarray(fr.rgb[:, :, ::-1])
-            if not cv2.imwrite(
-                str(tmp / "results" / f"frame{i:06d}.jpg"),
-                bgr,
-                [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)],
-            ):
+            if not cv2.imwrite(str(tmp / "results" / f"frame{i:06d}.jpg"), bgr, jpeg_params):
                 raise SourceError(f"{out_dir}: could not write frame {i}")
             _png16(tmp / "results" / f"depth{i:06d}.png", depth_to_png16(fr.depth))
             if fr.instance_ids is not None:

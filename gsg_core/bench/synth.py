@@ -45,7 +45,7 @@ def bench_synth(
     ground_truth: bool = False,
     registry: Registry | None = None,
 ) -> SynthBench:
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0 = time.perf_counter()
     src = make_source(
         {"preset": preset, "seed": seed, "frames": frames, "width": width, "height": height},
         registry,

@@ -85,11 +85,11 @@ def split_mask(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ys, xs = np.nonzero(mask)
     a, b = mask.copy(), mask.copy()
     if x1 - x0 >= y1 - y0:
-        cut = int(np.median(xs))
+        cut = int(np.sort(xs)[len(xs) // 2])
         a[:, cut:] = False
         b[:, :cut] = False
     else:
-        cut = int(np.median(ys))
+        cut = int(np.sort(ys)[len(ys) // 2])
         a[cut:, :] = False
         b[:cut, :] = False
     return a, b

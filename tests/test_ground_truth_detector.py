@@ -1,0 +1,134 @@
+"""The ground_truth oracle detector: masks, boxes and labels from instance ids, never the id; the
+realism knobs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from gsg_plugins.detectors.ground_truth import (
+    SIMILAR_LABELS,
+    GroundTruthDetector,
+    GroundTruthDetectorConfig,
+    split_mask,
+)
+
+from gsg_core.config import from_dict
+from gsg_core.errors import ConfigError
+from gsg_core.registry import default_registry
+from gsg_core.types import Camera, Frame
+
+H, W = 40, 60
+
+
+def _frame(index: int = 0, with_ids: bool = True) -> Frame:
+    ids = np.zeros((H, W), np.int32)
+    ids[5:15, 10:30] = 17  # 10 x 20 = 200 px
+    ids[20:24, 40:43] = 4  # 4 x 3 = 12 px
+    ids[30:38, 2:10] = 250  # 8 x 8 = 64 px
+    return Frame(
+        index,
+        0.0,
+        np.zeros((H, W, 3), np.uint8),
+        np.ones((H, W), np.float32),
+        Camera(50.0, 50.0, W / 2, H / 2, W, H),
+        instance_ids=ids if with_ids else None,
+        instance_labels={17: "table", 4: "cup", 250: "book", 99: "sofa"},
+    )
+
+
+def _det(**kw) -> GroundTruthDetector:
+    return GroundTruthDetector(GroundTruthDetectorConfig(**kw))
+
+
+def test_masks_boxes_labels_and_order_without_ids():
+    f = _frame()
+    dets = _det().detect(f)
+    assert [d.label for d in dets] == ["table", "book", "cup"]  # by decreasing area
+    np.testing.assert_array_equal(dets[0].box, [10, 5, 30, 15])  # x1, y1 exclusive
+    np.testing.assert_array_equal(dets[2].box, [40, 20, 43, 24])
+    for d in dets:
+        assert d.score == 1.0 and d.mask.dtype == bool and d.feature is None
+        assert d.extras == {}
+    np.testing.assert_array_equal(dets[0].mask, f.instance_ids == 17)
+    # the ids 17, 4, 250 appear nowhere in what the detector returns
+    for d in dets:
+        assert not any(v in (17.0, 4.0, 250.0) for v in d.extras.values())
+        assert not hasattr(d, "object_id") and not hasattr(d, "instance_id")
+
+
+def test_registry_builds_it_by_name():
+    reg = default_registry()
+    spec = reg.get("detector", "ground_truth")
+    det = reg.create(
+        "detector", "ground_truth", from_dict(spec.config_cls, {"min_area": 50}, "detector")
+    )
+    assert [d.label for d in det.detect(_frame())] == ["table", "book"]
+
+
+def test_min_area_and_drop():
+    assert [d.label for d in _det(min_area=13).detect(_frame())] == ["table", "book"]
+    assert _det(drop_prob=1.0).detect(_frame()) == []
+    kept = [
+        len(_det(drop_prob=0.5, seed=s).detect(_frame(i))) for s in range(10) for i in range(10)
+    ]
+    assert 0.8 < np.mean(kept) < 2.2
+
+
+def test_label_confusion_stays_in_group():
+    dets = _det(confusion_prob=1.0).detect(_frame())
+    groups = {lab: g for g in SIMILAR_LABELS for lab in g}
+    by_area = {200: "table", 64: "book", 12: "cup"}
+    for d in dets:
+        orig = by_area[int(d.mask.sum())]
+        assert d.label != orig and d.label in groups[orig]
+
+
+def test_mask_dilation_and_erosion():
+    grown = _det(mask_morph=1).detect(_frame())
+    assert int(grown[0].mask.sum()) == 12 * 22
+    np.testing.assert_array_equal(grown[0].box, [9, 4, 31, 16])
+    shrunk = _det(mask_morph=-1).detect(_frame())
+    assert sorted(int(d.mask.sum()) for d in shrunk) == [2, 36, 144]  # 1x2, 6x6, 8x18
+
+
+def test_split_masks_in_two_halves():
+    f = _frame()
+    dets = _det(split_prob=1.0).detect(f)
+    assert len(dets) == 6
+    for oid, label in ((17, "table"), (250, "book")):
+        parts = [d for d in dets if d.label == label]
+        assert len(parts) == 2
+        a, b = parts[0].mask, parts[1].mask
+        assert not np.any(a & b)
+        np.testing.assert_array_equal(a | b, f.instance_ids == oid)
+    a, b = split_mask(f.instance_ids == 17)
+    assert a.sum() == b.sum() == 100
+
+
+def test_knobs_are_seeded_per_frame():
+    d1 = _det(drop_prob=0.5, confusion_prob=0.5, seed=3).detect(_frame(7))
+    d2 = _det(drop_prob=0.5, confusion_prob=0.5, seed=3).detect(_frame(7))
+    assert [(d.label, d.box.tolist()) for d in d1] == [(d.label, d.box.tolist()) for d in d2]
+
+
+def test_errors():
+    with pytest.raises(ConfigError, match="instance ids"):
+        _det().detect(_frame(with_ids=False))
+    with pytest.raises(ConfigError):
+        GroundTruthDetectorConfig(drop_prob=1.5)
+    f = _frame()
+    f.instance_labels = {17: "table"}
+    with pytest.raises(ConfigError, match="no label"):
+        _det().detect(f)
+
+
+def test_on_a_synthetic_frame_every_visible_object_is_detected():
+    from gsg_plugins.sources.synthetic import SyntheticConfig, SyntheticSource
+
+    src = SyntheticSource(SyntheticConfig(preset="small", frames=4, width=80, height=60))
+    f = src.frame(1)
+    dets = _det().detect(f)
+    ids = set(np.unique(f.instance_ids).tolist()) - {0}
+    assert len(dets) == len(ids)
+    assert sorted(d.label for d in dets) == sorted(f.instance_labels[i] for i in ids)
+    assert sum(int(d.mask.sum()) for d in dets) == int((f.instance_ids > 0).sum())
