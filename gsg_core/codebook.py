@@ -4,9 +4,9 @@
 - entries 0..40 are ScanNet's NYU40 label palette (``create_color_palette`` in the ScanNet
   toolkit: black for "unlabeled", then the 40 class colours, mostly the tab20 colours);
 - ScanNet200's own 200-class colour map is a hand-written table, not a rule, so entries 41..199 are
-  generated here deterministically: hues stepped by the golden ratio from 0, saturation and value
-  cycling through (0.85, 0.95), (0.55, 0.85), (0.70, 0.65), and a candidate is skipped when it lies
-  within 40/255 (Euclidean RGB) of an earlier entry, so neighbours in id stay far apart in colour.
+  generated here deterministically by greedy farthest-point sampling: from a 16x16x16 grid of RGB
+  candidates, each new entry is the candidate farthest (Euclidean RGB) from every entry so far
+  (ties: the lowest grid index), so all 200 colours stay far apart.
 
 Object id k >= 1 uses entry 1 + (k - 1) mod 199, so ids beyond 199 wrap (ids are never reused, but a
 map rarely holds 199 objects at once; two objects sharing a colour only weakens the feature loss).
@@ -14,8 +14,6 @@ Values are float32 in [0, 1].
 """
 
 from __future__ import annotations
-
-import colorsys
 
 import numpy as np
 import torch
@@ -34,24 +32,22 @@ _SCANNET_NYU40 = (
     (100, 85, 144),
 )  # fmt: skip
 
-_GOLDEN = 0.6180339887498949
-_SV = ((0.85, 0.95), (0.55, 0.85), (0.70, 0.65))
-_MIN_DIST = 40.0 / 255.0
+_GRID = 16
 
 
 def make_palette(size: int = SIZE) -> np.ndarray:
     """[size, 3] float32 palette in [0, 1] (see module docstring for the rule)."""
-    cols = [np.array(c, dtype=np.float64) / 255.0 for c in _SCANNET_NYU40[:size]]
-    k = 0
-    while len(cols) < size:
-        h = (k * _GOLDEN) % 1.0
-        s, v = _SV[k % len(_SV)]
-        k += 1
-        c = np.array(colorsys.hsv_to_rgb(h, s, v))
-        if min(float(np.linalg.norm(c - p)) for p in cols) < _MIN_DIST and k < 100_000:
-            continue
-        cols.append(c)
-    return np.stack(cols).astype(np.float32)
+    chosen = np.array(_SCANNET_NYU40[:size], dtype=np.float64) / 255.0
+    g = np.linspace(0.0, 1.0, _GRID)
+    cand = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    # distance of every candidate to its nearest chosen colour, updated as entries are added
+    d = np.sqrt(((cand[:, None, :] - chosen[None]) ** 2).sum(-1)).min(1)
+    out = list(chosen)
+    while len(out) < size:
+        i = int(np.argmax(d))
+        out.append(cand[i])
+        d = np.minimum(d, np.sqrt(((cand - cand[i]) ** 2).sum(-1)))
+    return np.stack(out).astype(np.float32)
 
 
 PALETTE = make_palette()
