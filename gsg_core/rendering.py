@@ -56,6 +56,7 @@ class RenderOutput:
     object_weight: [H,W]   float32 weight of that object
     visible:       [N]     bool, contributed to any pixel
     in_frustum:    [N]     bool
+    blended_pairs: number of (Gaussian, pixel) contributions, for benchmarks (None: not counted)
     """
 
     color: torch.Tensor | None = None
@@ -66,6 +67,7 @@ class RenderOutput:
     object_weight: torch.Tensor | None = None
     visible: torch.Tensor | None = None
     in_frustum: torch.Tensor | None = None
+    blended_pairs: int | None = None
 
 
 class Renderer(Protocol):
