@@ -280,6 +280,20 @@ def nodes_from_table(table, gaussians) -> tuple[list[ObjectNode], dict[int, np.n
     return nodes, points
 
 
+def object_node(obj, gaussians) -> tuple[ObjectNode, np.ndarray]:
+    """The ObjectNode of one MapObject and its Gaussian means ([n,3] float64), for
+    add_object / update_object after a change (pass ``points={obj.id: pts, ...}`` with the
+    assets' points too, or None to use box tops)."""
+    from gsg_core.gaussians import object_extents
+
+    center, lo, hi, n = object_extents(gaussians, obj.id)
+    sel = gaussians.object_ids == obj.id
+    pts = gaussians.means[sel].detach().cpu().double().numpy()
+    return ObjectNode(
+        obj.id, obj.label, obj.category, center, lo, hi, n, obj.name or obj.label
+    ), pts
+
+
 def build_scene_graph(table, gaussians, cfg: GraphConfig) -> nx.DiGraph:
     """The scene graph of a map: ObjectTable (categories set by the classifier) + Gaussians."""
     nodes, points = nodes_from_table(table, gaussians)

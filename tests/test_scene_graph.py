@@ -203,3 +203,29 @@ def test_object_without_gaussians_hangs_from_the_room(tmp_path):
     assert parent(g, 10) == ROOM_ID and g.nodes[10]["center"] is None
     g2 = load_graph(save_graph(g, tmp_path / "g.json"))
     assert np.all(np.isnan(node(g2, 10).center))
+
+
+def test_object_node_and_add_after_a_change():
+    """The dynamic-update path: a new object appears on the bed and gets its edge."""
+    from collections import Counter
+
+    import torch
+
+    from gsg_core.gaussians import MapObject
+    from gsg_core.scene_graph import nodes_from_table, object_node
+
+    table, gauss = room_table(), room_gaussians()
+    _, points = nodes_from_table(table, gauss)
+    g = build_scene_graph(table, gauss, GraphConfig())
+    rng = np.random.default_rng(1)
+    pts = rng.uniform((4.5, 3.0, 0.55), (4.7, 3.2, 0.65), size=(50, 3))
+    new = gauss.cat(type(gauss)(
+        torch.tensor(pts, dtype=torch.float32), torch.full((50,), -4.0), torch.zeros(50),
+        torch.full((50, 3), 0.5), torch.zeros(50, 3), torch.full((50,), 30, dtype=torch.int64)))  # fmt: skip
+    obj = MapObject(
+        30, np.zeros(table.feature_dim, np.float32), 1, Counter({"book": 1}), "Ordinary"
+    )
+    n, p = object_node(obj, new)
+    assert n.n_gaussians == 50 and np.allclose(n.center, pts.mean(0)) and p.shape == (50, 3)
+    add_object(g, n, GraphConfig(), {**points, 30: p})
+    assert parent(g, 30) == 4 and g.edges[30, 4]["relation"] == ON
