@@ -239,3 +239,35 @@ def test_ground_truth_objects_support_and_points():
         ok[ok] &= np.abs(f.depth[v[ok], u[ok]] - pc[ok, 2]) < 0.02 + 0.01 * pc[ok, 2]
         seen |= ok
     assert seen.mean() > 0.97
+
+
+@pytest.mark.parametrize("visit", ["before", "after"])
+def test_trajectory_sees_every_object_from_several_views_and_stays_clear(visit):
+    src = SyntheticSource(
+        SyntheticConfig(
+            preset="medium",
+            seed=1,
+            frames=80,
+            width=160,
+            height=120,
+            visit=visit,
+            disappear=2,
+            relocate=2,
+            appear=2,
+            move_assets=1,
+        )
+    )
+    objs = src.scene.objects
+    views = {oid: 0 for oid in objs}
+    for i in range(len(src)):
+        ids, counts = np.unique(src.render(i).ids, return_counts=True)
+        for oid, c in zip(ids.tolist(), counts.tolist(), strict=True):
+            if oid and c >= 25:  # 100 px at 320x240
+                views[oid] += 1
+    assert min(views.values()) >= 2, {objs[k].label: v for k, v in views.items() if v < 2}
+    assert np.median(list(views.values())) >= 8
+    # the camera is never inside or within 10 cm of an object
+    cams = src.true_poses()[:, :3, 3]
+    for p in src.scene.primitives():
+        if p.obj_id:
+            assert not p.contains(cams, margin=-0.10).any(), objs[p.obj_id].label

@@ -11,6 +11,7 @@ new trajectory; ``visit: both`` streams the first visit and then the second in o
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Literal, Optional
@@ -26,6 +27,8 @@ from gsg_core.ground_truth import (
 )
 from gsg_core.registry import PluginSpec
 from gsg_core.types import Camera, Frame, PoseSource
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -114,6 +117,12 @@ class SyntheticSource:
         from gsg_plugins.sources.synthetic_trajectory import loop_trajectory, vio_drift
 
         self.cfg = cfg
+        if cfg.visit == "before" and (
+            cfg.disappear or cfg.relocate or cfg.appear or cfg.move_assets
+        ):
+            log.warning(
+                "synthetic: edits are set but visit is 'before'; they apply to visit after/both"
+            )
         fx = cfg.fx if cfg.fx is not None else 0.85 * cfg.width
         fy = cfg.fy if cfg.fy is not None else fx
         self._camera = Camera(fx, fy, cfg.width / 2, cfg.height / 2, cfg.width, cfg.height)
