@@ -134,7 +134,7 @@ def painted(rng: np.random.Generator) -> Texture:
 def fabric(rng: np.random.Generator) -> Texture:
     c0 = rand_color(rng, (0.25, 0.7), (0.35, 0.8))
     c1 = np.clip(c0 * rng.uniform(0.6, 0.8) + rng.uniform(-0.1, 0.1, 3), 0, 1)
-    return tex(rng, "fabric", [c0, c1], rng.uniform(0.006, 0.012), pattern=rng.uniform(0.3, 0.9))
+    return tex(rng, "fabric", [c0, c1], rng.uniform(0.015, 0.025), pattern=rng.uniform(0.3, 0.9))
 
 
 def metal(rng: np.random.Generator) -> Texture:
@@ -146,7 +146,7 @@ def patterned(rng: np.random.Generator, base_v=(0.5, 0.95)) -> Texture:
     """A random decorative pattern (ceramics, boxes, vases)."""
     kind = ["stripes", "dots", "marble", "plain", "tiles"][int(rng.integers(5))]
     cols = [rand_color(rng, (0.2, 0.85), base_v) for _ in range(3)]
-    scale = {"stripes": 0.015, "dots": 0.02, "marble": 0.03, "plain": 0.05, "tiles": 0.025}[kind]
+    scale = {"stripes": 0.02, "dots": 0.03, "marble": 0.03, "plain": 0.05, "tiles": 0.03}[kind]
     return tex(rng, kind, cols, scale * rng.uniform(0.8, 1.3), axis=2)
 
 
@@ -262,7 +262,7 @@ def build_sofa(rng: np.random.Generator) -> Shape:
 def build_bed(rng: np.random.Generator) -> Shape:
     w, L = rng.uniform(1.4, 1.6), rng.uniform(1.95, 2.1)
     frame = wood(rng, axis=1)
-    sheet = tex(rng, "fabric", [[0.92, 0.91, 0.88], [0.82, 0.82, 0.8]], 0.008, pattern=0.3)
+    sheet = tex(rng, "fabric", [[0.92, 0.91, 0.88], [0.82, 0.82, 0.8]], 0.018, pattern=0.3)
     blanket = (
         fabric(rng)
         if rng.random() < 0.5
@@ -433,7 +433,7 @@ def build_floor_lamp(rng: np.random.Generator) -> Shape:
         rng,
         "fabric",
         [rand_color(rng, (0.05, 0.4), (0.75, 0.95)), [0.85, 0.82, 0.75]],
-        0.006,
+        0.015,
         pattern=0.2,
     )
     rs = rng.uniform(0.17, 0.22)

@@ -40,7 +40,7 @@ class Primitive:
     texture: Texture
     """Albedo pattern, evaluated in the local metric frame."""
     edge_dark: float = 0.0
-    """Boxes: darken this much within 6 mm of an edge (a visible bevel line)."""
+    """Boxes: darken this much within 1 cm of an edge (a visible bevel line)."""
     A: np.ndarray = field(init=False, repr=False)
     """[3,3] world -> unit-shape linear map."""
     extent: np.ndarray = field(init=False, repr=False)
@@ -368,11 +368,11 @@ def _corner_occlusion(pts: np.ndarray, face: int, room: Room) -> np.ndarray:
 
 
 def _edge_factor(p: Primitive, q: np.ndarray, nl: np.ndarray) -> np.ndarray:
-    """Darken box points within 6 mm (metric) of an edge of the face they lie on."""
+    """Darken box points within 1 cm (metric) of an edge of the face they lie on."""
     dist = (1.0 - np.abs(q)) * p.half  # metric distance to each face plane
     dist = np.where(np.abs(nl) > 0.5, np.inf, dist)
     near = dist.min(1)
-    return 1.0 - p.edge_dark * (1.0 - np.clip(near / 0.006, 0.0, 1.0))
+    return 1.0 - p.edge_dark * (1.0 - np.clip(near / 0.01, 0.0, 1.0))
 
 
 def shade(rc: RayCast, prims: list[Primitive], room: Room, lighting: Lighting) -> Shaded:

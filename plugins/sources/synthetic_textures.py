@@ -13,6 +13,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 _M32 = np.int64(0xFFFFFFFF)
+MIN_FEATURE = 0.015
+"""Smallest pattern period, metres: about 2 pixels at 2 m for 320x240, so that patterns do not
+alias (aliasing is view-dependent noise that a multi-view reconstruction cannot reproduce)."""
 
 
 def _hash(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray, seed: int) -> np.ndarray:
@@ -118,7 +121,7 @@ class Texture:
 
 def _plain(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     v = fbm(p / t.scale, t.seed) - 0.5
-    fine = value_noise(p / (t.scale * 0.15), t.seed + 7) - 0.5
+    fine = value_noise(p / max(t.scale * 0.15, MIN_FEATURE), t.seed + 7) - 0.5
     return t.colors[0] * (1.0 + 0.22 * v + 0.08 * fine)[:, None]
 
 
@@ -131,7 +134,7 @@ def _wood(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     band = _smooth(0.0, 0.25, r) * (1 - _smooth(0.55, 1.0, r))
     grain_p = p.copy()
     grain_p[:, a] *= 0.05
-    grain = value_noise(grain_p / (t.scale * 0.05), t.seed + 3)
+    grain = value_noise(grain_p / max(t.scale * 0.05, 0.8 * MIN_FEATURE), t.seed + 3)
     col = _mix(t.colors[0], t.colors[1], band)
     return col * (0.9 + 0.2 * grain)[:, None]
 
@@ -156,7 +159,7 @@ def _planks(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     fy = p[:, 1] / width - row
     fx = (p[:, 0] + offset) / length - col_i
     gap = np.minimum(np.minimum(fy, 1 - fy) * width, np.minimum(fx, 1 - fx) * length)
-    seam = _smooth(0.0, 0.004, gap)
+    seam = _smooth(0.0, 0.006, gap)
     base = _mix(t.colors[0], t.colors[1], plank_rand)
     gp = np.stack([p[:, 0] * 0.08, p[:, 1], p[:, 2]], 1)
     grain = fbm(gp / (width * 0.12) + plank_rand[:, None] * 13.0, t.seed + 5, 2)
@@ -172,7 +175,7 @@ def _tiles(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     i, j = np.floor(u / s), np.floor(v / s)
     fi, fj = u / s - i, v / s - j
     d = np.minimum(np.minimum(fi, 1 - fi), np.minimum(fj, 1 - fj)) * s
-    grout = _smooth(0.002, 0.005, d)
+    grout = _smooth(0.003, 0.008, d)
     k = _hash(i.astype(np.int64), j.astype(np.int64), np.zeros_like(i, dtype=np.int64), t.seed)
     checker = ((i + j) % 2 == 0).astype(np.float64)
     base = _mix(t.colors[0], t.colors[1], 0.7 * checker + 0.3 * k)
@@ -187,16 +190,18 @@ def _stripes(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     col = t.colors[k]
     edge = np.abs(x - np.round(x))
     col = col * (0.8 + 0.2 * _smooth(0.0, 0.06, edge))[:, None]
-    return col * (0.93 + 0.14 * value_noise(p / (t.scale * 0.2), t.seed + 1))[:, None]
+    return (
+        col * (0.93 + 0.14 * value_noise(p / max(t.scale * 0.2, MIN_FEATURE), t.seed + 1))[:, None]
+    )
 
 
 def _fabric(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     f = 2 * np.pi / t.scale
-    weave = 0.5 + 0.25 * (np.sin(p[:, 0] * f) + np.sin((p[:, 1] + p[:, 2]) * f))
+    weave = 0.5 + 0.25 * (np.sin(p[:, 0] * f) + np.sin((p[:, 1] + p[:, 2]) * f))  # in [0, 1]
     folds = fbm(p / (t.scale * 25), t.seed, 3)
     pattern = _smooth(0.45, 0.55, fbm(p / (t.scale * 8), t.seed + 11, 2))
     base = _mix(t.colors[0], t.colors[1], pattern * t.extra.get("pattern", 0.6))
-    return base * (0.78 + 0.18 * weave + 0.25 * (folds - 0.5))[:, None]
+    return base * (0.84 + 0.12 * weave + 0.25 * (folds - 0.5))[:, None]
 
 
 def _marble(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -205,7 +210,9 @@ def _marble(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     )
     vein = np.abs(np.sin(x)) ** 0.35
     col = _mix(t.colors[1], t.colors[0], vein)
-    return col * (0.95 + 0.1 * value_noise(p / (t.scale * 0.1), t.seed + 2))[:, None]
+    return (
+        col * (0.95 + 0.1 * value_noise(p / max(t.scale * 0.1, MIN_FEATURE), t.seed + 2))[:, None]
+    )
 
 
 def _dots(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -227,7 +234,7 @@ def _painting(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     col = t.colors[idx]
     stroke_p = p.copy()
     stroke_p[:, 2] *= 0.15
-    strokes = value_noise(stroke_p / (t.scale * 0.04), t.seed + 5)
+    strokes = value_noise(stroke_p / max(t.scale * 0.04, 0.8 * MIN_FEATURE), t.seed + 5)
     return col * (0.55 + 0.45 * edge)[:, None] * (0.85 + 0.3 * strokes)[:, None]
 
 
@@ -249,7 +256,7 @@ def _sky(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
 
 def _leaves(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     a = fbm(p / t.scale, t.seed, 3)
-    b = value_noise(p / (t.scale * 0.3), t.seed + 1)
+    b = value_noise(p / max(t.scale * 0.3, 0.8 * MIN_FEATURE), t.seed + 1)
     leaf = _smooth(0.35, 0.65, a)
     col = _mix(t.colors[1], t.colors[0], leaf)
     return col * (0.65 + 0.55 * b)[:, None]
@@ -262,7 +269,7 @@ def _book(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     band = np.abs(p[:, 1] - t.extra.get("band", 0.03)) < t.scale * 0.12
     cover = np.where(band[:, None], t.colors[1], t.colors[0])
     cover = cover * (0.92 + 0.16 * fbm(p / 0.02, t.seed, 2))[:, None]
-    lines = 0.85 + 0.15 * np.sin(p[:, 2] * 2 * np.pi / 0.0015)
+    lines = 0.88 + 0.12 * value_noise(p * np.array([5.0, 5.0, 1.0]) / MIN_FEATURE, t.seed + 3)
     pages = np.array([0.93, 0.9, 0.8]) * lines[:, None]
     return np.where((up | spine)[:, None], cover, pages)
 
@@ -270,7 +277,7 @@ def _book(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
 def _screen(t: Texture, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     """Laptop: dark body; on the front of the screen, a desktop with a few windows."""
     front = n[:, 1] < -0.5
-    body = t.colors[0] * (0.9 + 0.2 * value_noise(p / 0.01, t.seed))[:, None]
+    body = t.colors[0] * (0.9 + 0.2 * value_noise(p / MIN_FEATURE, t.seed))[:, None]
     x, z = p[:, 0] / t.scale, p[:, 2] / t.scale
     desk = _mix(t.colors[1], t.colors[2], np.clip(z * 0.5 + 0.5, 0, 1))
     win = (np.abs(x + 0.3) < 0.35) & (np.abs(z - 0.1) < 0.3)
