@@ -235,6 +235,35 @@ def fuse_detections(dets: list[Detection], assoc: Association, objects: ObjectTa
     return ids
 
 
+def drop_empty_new_objects(
+    new_ids: list[int],
+    seeded_ids: torch.Tensor,
+    objects: ObjectTable,
+    pixel_ids: np.ndarray,
+    rendered_ids: np.ndarray,
+) -> int:
+    """Remove this frame's new objects that received no Gaussians, and give their pixels of the
+    target instance image the object the map renders there (background where none).
+
+    gsg's rule (not in the paper): such a detection lies on geometry the map already has, i.e.
+    it is an object already mapped that failed association (too few rendered pixels to be
+    visible, or a poor mask overlap). Keeping it would leave an empty object in the table and
+    make the feature loss pull the existing Gaussians towards a second identity. Returns how many
+    were removed."""
+    if not new_ids:
+        return 0
+    present = set(torch.unique(seeded_ids).tolist())
+    removed = 0
+    for oid in new_ids:
+        if oid in present:
+            continue
+        objects.remove(oid)
+        sel = pixel_ids == oid
+        pixel_ids[sel] = np.maximum(rendered_ids[sel], 0)
+        removed += 1
+    return removed
+
+
 def frustum_subset(means: torch.Tensor, views: list[View], margin: float) -> torch.Tensor:
     """[N] bool: centre in front of and projecting near the image of at least one view."""
     keep = torch.zeros(means.shape[0], dtype=torch.bool)
@@ -336,6 +365,10 @@ class Mapper:
         first = len(st.gaussians) == 0
         st.gaussians = st.gaussians.cat(seeded)
         rep.n_added = len(seeded)
+        rep.n_new_objects -= drop_empty_new_objects(
+            [det_ids[i] for i in assoc.new], seeded.object_ids, st.objects, pixel_ids,
+            rend["object_id"],
+        )  # fmt: skip
         # 5. optimisation over the current frame and the chosen keyframes
         chosen = select_keyframes(st.keyframes, frame.depth, cam, pose, cfg.n_keyframes)
         views = [View(rgb, depth, pose_t, torch.from_numpy(instance_feature(pixel_ids)), cam)]
@@ -347,7 +380,7 @@ class Mapper:
         iters = cfg.iterations_first if first else cfg.iterations
         sub, terms = optimise(st.gaussians.select(idx), views, self.renderer, cfg, iters)
         if terms is not None:
-            rep.loss = float(terms.total)
+            rep.loss = float(terms.total.detach())
             self._write_back(idx, sub)
         # 6. pruning
         keep = prune_mask(st.gaussians, cfg.prune_opacity, cfg.prune_max_radius)
@@ -570,3 +603,35 @@ def run_mapping(
         graph_built=graph is not None, graph_note=note, gaussian_counts=counts,
         resumed_from=resumed_from,
     )  # fmt: skip
+
+
+def resolve_run_config(
+    config_path: str | Path | None, overrides: list[str], resume: str | Path | None = None
+) -> Any:
+    """The RunConfig of a ``gsg run``: the file (or defaults) plus ``--set`` overrides; when
+    resuming without a file, the resumed map's own resolved config plus the overrides."""
+    from gsg_core.config import apply_overrides, load_run_config, resolve
+    from gsg_core.registry import default_registry
+    from gsg_core.store import read_manifest
+
+    if resume is None or config_path is not None:
+        return load_run_config(config_path, overrides)
+    data = dict(read_manifest(resume).config)
+    origin = f"{resume}/manifest.json"
+    if overrides:
+        data = apply_overrides(data, overrides)
+        origin += " + --set"
+    return resolve(data, default_registry(), origin)
+
+
+def summary_dict(res: RunResult) -> dict[str, Any]:
+    """The run summary as plain data (for ``--json`` and the manifest)."""
+    return {
+        "map": str(res.map_dir), "frames_seen": res.frames_seen,
+        "frames_mapped": res.frames_mapped, "frames_held_out": res.frames_held_out,
+        "n_gaussians": res.n_gaussians, "n_objects": res.n_objects,
+        "objects_by_label": res.objects_by_label, "seconds_per_frame": res.seconds_per_frame,
+        "seconds_total": res.seconds_total, "peak_rss_mb": res.peak_rss_mb,
+        "scene_graph": res.graph_built, "scene_graph_note": res.graph_note,
+        "resumed_from_frame": res.resumed_from,
+    }  # fmt: skip

@@ -1,0 +1,121 @@
+"""The per-frame mapping loop on a tiny analytic scene (floor, wall, two boxes)."""
+
+from __future__ import annotations
+
+import mapping_scene as ms
+import numpy as np
+import pytest
+import torch
+
+from gsg_core.config import pick_renderer
+from gsg_core.mapper import Mapper, MappingConfig, is_held_out
+from gsg_core.masks import MaskCleanConfig
+from gsg_core.metrics import psnr
+from gsg_core.registry import default_registry
+
+W, H = 48, 36
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    reg = default_registry()
+    name = pick_renderer(reg)
+    spec = reg.get("renderer", name)
+    return spec.factory(spec.config_cls())
+
+
+def small_cfg(**kw) -> MappingConfig:
+    base = dict(visible_pixels=20, masks=MaskCleanConfig(min_mask_area=4, min_fragment_area=2),
+                subsample=1, iterations=6, iterations_first=20, keyframe_every=2, n_keyframes=2)  # fmt: skip
+    base.update(kw)
+    return MappingConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def mapped(renderer):
+    frames = ms.frames(6, W, H)
+    m = Mapper(small_cfg(), renderer)
+    det = ms.OracleDetector()
+    reports = [m.map_frame(f, det(f), f.pose) for f in frames]
+    return m, frames, reports
+
+
+def test_objects_are_associated_across_frames(mapped) -> None:
+    m, frames, reports = mapped
+    objs = m.state.objects
+    assert sorted(o.label for o in objs) == ["crate", "cube"]
+    assert all(o.n_obs == len(frames) for o in objs)
+    assert reports[0].n_new_objects == 2 and all(r.n_matched == 2 for r in reports[1:])
+    # features: running mean of identical one-hot features stays that feature
+    for o in objs:
+        np.testing.assert_allclose(o.feature, ms.one_hot(o.label), atol=1e-6)
+
+
+def test_rendered_instances_match_ground_truth(mapped, renderer) -> None:
+    m, frames, _ = mapped
+    by_label = {o.label: o.id for o in m.state.objects}
+    gt_to_map = {0: 0, **{k: by_label[v[0]] for k, v in ms.BOXES.items()}}
+    for f in frames:
+        out = renderer.render(
+            m.state.gaussians, f.camera, torch.as_tensor(f.pose, dtype=torch.float32)
+        )
+        want = np.vectorize(gt_to_map.get)(f.instance_ids)
+        assert (out.object_id.numpy() == want).mean() > 0.95
+
+
+def test_colour_and_depth_are_reconstructed(mapped, renderer) -> None:
+    m, frames, _ = mapped
+    for f in frames:
+        out = renderer.render(
+            m.state.gaussians, f.camera, torch.as_tensor(f.pose, dtype=torch.float32)
+        )
+        rgb = torch.from_numpy(f.rgb).float() / 255
+        assert psnr(out.color.clamp(0, 1), rgb) > 22.0
+        assert float((out.depth - torch.from_numpy(f.depth)).abs().mean()) < 0.05
+
+
+def test_revisit_adds_few_gaussians(mapped) -> None:
+    _, _, reports = mapped
+    # frames 3..5 retrace frames 2..0: the map already explains them
+    first_pass = reports[2].n_gaussians
+    assert sum(r.n_added for r in reports[3:]) < 0.05 * first_pass
+    assert reports[-1].n_gaussians <= 1.05 * first_pass
+
+
+def test_keyframes_every_n(mapped) -> None:
+    m, _, reports = mapped
+    assert [k.index for k in m.state.keyframes] == [0, 2, 4]
+    assert reports[0].keyframes_used == [] and reports[1].keyframes_used == [0]
+
+
+def test_none_detector_maps_background_only(renderer) -> None:
+    frames = ms.frames(2, W, H)
+    m = Mapper(small_cfg(), renderer)
+    for f in frames:
+        m.map_frame(f, [], f.pose)
+    assert len(m.state.objects) == 0 and int(m.state.gaussians.object_ids.abs().sum()) == 0
+    assert float(m.state.gaussians.features.abs().max()) < 0.05  # pulled towards black background
+
+
+def test_pruning_removes_transparent_and_huge(renderer) -> None:
+    f = ms.frames(1, W, H)[0]
+    m = Mapper(small_cfg(iterations_first=0, prune_opacity=0.6), renderer)
+    rep = m.map_frame(f, [], f.pose)
+    assert rep.n_added > 0 and rep.n_pruned == rep.n_added and len(m.state.gaussians) == 0
+    m = Mapper(small_cfg(iterations_first=0, prune_max_radius=1e-4), renderer)
+    rep = m.map_frame(f, [], f.pose)
+    assert len(m.state.gaussians) == 0
+
+
+def test_duplicate_detection_without_new_geometry_is_dropped(renderer) -> None:
+    f = ms.frames(1, W, H)[0]
+    det = ms.OracleDetector()
+    m = Mapper(small_cfg(visible_pixels=10_000), renderer)  # nothing is ever "visible"
+    m.map_frame(f, det(f), f.pose)
+    rep = m.map_frame(f, det(f), f.pose)  # same view again: no association, no new pixels
+    assert rep.n_matched == 0 and rep.n_new_objects == 0 and len(m.state.objects) == 2
+
+
+def test_holdout_rule() -> None:
+    assert [i for i in range(12) if is_held_out(i, 4)] == [3, 7, 11]
+    assert not any(is_held_out(i, 0) for i in range(10))
