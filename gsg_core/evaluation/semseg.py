@@ -78,11 +78,21 @@ def gaussian_classes(gaussians: Gaussians, classes: dict[int, int]) -> np.ndarra
 
 
 def nearest_labels(points: np.ndarray, centres: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """[M] label of the nearest of ``centres`` [N,3] for every point [M,3]."""
-    from scipy.spatial import cKDTree
-
+    """[M] label of the nearest of ``centres`` [N,3] for every point [M,3] (scipy's cKDTree;
+    without scipy, exact brute force with torch.cdist in chunks)."""
     if len(centres) == 0:
         return np.zeros(len(points), dtype=np.int64)
+    try:
+        from scipy.spatial import cKDTree
+    except ImportError:
+        import torch
+
+        c = torch.from_numpy(np.ascontiguousarray(centres, dtype=np.float32))
+        p = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32))
+        step = max(1, 2_000_000 // max(len(c), 1))
+        idx = np.concatenate([torch.cdist(p[i : i + step], c).argmin(1).numpy()
+                              for i in range(0, len(p), step)])  # fmt: skip
+        return labels[idx]
     _, idx = cKDTree(centres).query(points, k=1)
     return labels[idx]
 

@@ -1,0 +1,127 @@
+"""``gsg bench mapping``: the mapping targets of the issue on the built-in synthetic scene.
+
+Runs (in this process, one after the other, each into its own map folder):
+
+- A: synthetic preset ``medium`` at 320x240, true poses, ``ground_truth`` detector, every
+  ``holdout_every``-th frame held out, the configured defaults otherwise (feature loss on);
+- B: the same with the feature loss switched off (``mapping.w_feature=0``);
+- optionally S: a longer run (``speed_frames``, 300 in the issue) for seconds per frame, peak RSS
+  and the Gaussian count over a trajectory that revisits the room.
+
+Reports PSNR / SSIM / depth L1 on training and held-out views of A, mIoU / mAcc / F-mIoU of A and
+B against the scene's labelled points, seconds per frame, peak RSS of the process and the Gaussian
+count (at each quarter of the run, and the growth over the last quarter), with the targets beside.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from gsg_core.mapper import peak_rss_mb
+
+log = logging.getLogger(__name__)
+
+TARGETS = {
+    "train_psnr_db": ">= 36", "held_out_psnr_db": ">= 30", "depth_l1_cm": "<= 1",
+    "miou": ">= 0.85", "macc": ">= 0.90", "seconds_per_frame": "<= 1.5 (2 cores, cpu renderer)",
+    "peak_rss_mb": "<= 3072", "gaussian_growth_last_quarter": "bounded (no growth on revisits)",
+}  # fmt: skip
+
+
+def _count_profile(counts: list[int]) -> dict[str, Any]:
+    if not counts:
+        return {}
+    n = len(counts)
+    q = [counts[max(0, min(n - 1, round(n * f) - 1))] for f in (0.25, 0.5, 0.75, 1.0)]
+    return {"at_quarters": q, "final": counts[-1],
+            "growth_last_quarter": (q[3] - q[2]) / q[2] if q[2] else None}  # fmt: skip
+
+
+def _one_run(overrides: list[str], out: Path, config_path: str | None) -> tuple[Any, Any]:
+    from gsg_core.mapper import resolve_run_config, run_mapping
+
+    config = resolve_run_config(config_path, overrides)
+    t = time.perf_counter()
+    res = run_mapping(config, out)
+    log.info("mapped %d frames into %s in %.1f s", res.frames_mapped, out, time.perf_counter() - t)
+    return config, res
+
+
+def _quality(config: Any, out: Path, train_every: int) -> tuple[dict, dict]:
+    from gsg_core.evaluation.recon import evaluate_recon
+    from gsg_core.evaluation.semseg import evaluate_semseg
+    from gsg_core.pipeline import build_one
+    from gsg_core.store import load_map
+
+    saved = load_map(out)
+    source = build_one(config, "source")
+    rec = evaluate_recon(build_one(config, "renderer"), saved.gaussians, source,
+                         frames_seen=saved.manifest.frames_seen,
+                         holdout_every=config.mapping.holdout_every, train_every=train_every)  # fmt: skip
+    sem = evaluate_semseg(saved.gaussians, saved.objects, source.ground_truth().semantic,
+                          build_one(config, "embedder"))  # fmt: skip
+    for key in ("object_classes",):
+        sem.pop(key, None)
+    return rec, sem
+
+
+def bench_mapping(
+    *,
+    frames: int = 80,
+    holdout_every: int = 8,
+    speed_frames: int = 0,
+    train_every: int = 2,
+    preset: str = "medium",
+    extra: list[str] | None = None,
+    config_path: str | None = None,
+    out_dir: str | Path | None = None,
+    feature_off_run: bool = True,
+) -> dict[str, Any]:
+    """Run the benchmark (module docstring) and return the report as plain data."""
+    extra = list(extra or [])
+    base = [f"source.preset={preset}", "source.width=320", "source.height=240",
+            "source.pose_noise=false", "detector.type=ground_truth",
+            f"mapping.holdout_every={holdout_every}"]  # fmt: skip
+    root = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="gsg-bench-mapping-"))
+    report: dict[str, Any] = {"preset": preset, "frames": frames, "holdout_every": holdout_every,
+                              "maps": str(root), "targets": TARGETS}  # fmt: skip
+    cfg_a, res_a = _one_run([*base, f"source.frames={frames}", *extra], root / "A", config_path)
+    rss_a = peak_rss_mb()
+    rec, sem_a = _quality(cfg_a, root / "A", train_every)
+    report["renderer"] = cfg_a.renderer.type
+    report["reconstruction"] = rec
+    report["semseg_feature_loss_on"] = sem_a
+    report["run"] = {"frames_mapped": res_a.frames_mapped, "seconds_per_frame": res_a.seconds_per_frame,
+                     "seconds_total": res_a.seconds_total, "peak_rss_mb": rss_a,
+                     "n_gaussians": res_a.n_gaussians, "n_objects": res_a.n_objects,
+                     "gaussian_count": _count_profile(res_a.gaussian_counts)}  # fmt: skip
+    if feature_off_run:
+        cfg_b, _ = _one_run([*base, f"source.frames={frames}", *extra, "mapping.w_feature=0"],
+                            root / "B", config_path)  # fmt: skip
+        _, sem_b = _quality(cfg_b, root / "B", 10**9)
+        report["semseg_feature_loss_off"] = sem_b
+    if speed_frames:
+        _, res_s = _one_run([*base, f"source.frames={speed_frames}", "mapping.holdout_every=0",
+                             *extra], root / "S", config_path)  # fmt: skip
+        report["speed_run"] = {"frames_mapped": res_s.frames_mapped,
+                               "seconds_per_frame": res_s.seconds_per_frame,
+                               "peak_rss_mb": peak_rss_mb(), "n_gaussians": res_s.n_gaussians,
+                               "gaussian_count": _count_profile(res_s.gaussian_counts)}  # fmt: skip
+    speed = report.get("speed_run", report["run"])
+    report["summary"] = {
+        "train_psnr_db": rec["train"]["psnr"], "held_out_psnr_db": rec["held_out"]["psnr"],
+        "train_depth_l1_cm": rec["train"]["depth_l1_cm"],
+        "held_out_depth_l1_cm": rec["held_out"]["depth_l1_cm"],
+        "miou_feature_loss_on": sem_a["miou"], "macc_feature_loss_on": sem_a["macc"],
+        "miou_feature_loss_off": report.get("semseg_feature_loss_off", {}).get("miou"),
+        "macc_feature_loss_off": report.get("semseg_feature_loss_off", {}).get("macc"),
+        "seconds_per_frame": speed["seconds_per_frame"], "speed_frames": speed["frames_mapped"],
+        "peak_rss_mb": speed["peak_rss_mb"], "n_gaussians": speed["n_gaussians"],
+        "gaussian_growth_last_quarter": speed["gaussian_count"].get("growth_last_quarter"),
+        "lpips": rec["train"]["lpips"], "lpips_note": rec["lpips_note"],
+    }  # fmt: skip
+    return report
