@@ -120,7 +120,7 @@ class SyntheticSource:
         if cfg.visit == "before" and (
             cfg.disappear or cfg.relocate or cfg.appear or cfg.move_assets
         ):
-            log.warning(
+            log.debug(
                 "synthetic: edits are set but visit is 'before'; they apply to visit after/both"
             )
         fx = cfg.fx if cfg.fx is not None else 0.85 * cfg.width
