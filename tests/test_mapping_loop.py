@@ -119,3 +119,42 @@ def test_duplicate_detection_without_new_geometry_is_dropped(renderer) -> None:
 def test_holdout_rule() -> None:
     assert [i for i in range(12) if is_held_out(i, 4)] == [3, 7, 11]
     assert not any(is_held_out(i, 0) for i in range(10))
+
+
+def test_pose_provider_calls_the_tracker_for_odometry(renderer, monkeypatch) -> None:
+    import dataclasses
+
+    import gsg_core.tracking as tracking
+    from gsg_core.mapper import PoseProvider
+    from gsg_core.tracking import TrackingConfig
+    from gsg_core.types import PoseSource
+
+    frames = ms.frames(4, W, H)
+    m = Mapper(small_cfg(iterations_first=2), renderer)
+    m.map_frame(frames[0], [], frames[0].pose)
+    calls = []
+
+    class Result:
+        def __init__(self, pose):
+            self.pose = pose
+
+    def fake_refine(r, gaussians, camera, rgb, depth, init_pose, cfg):
+        calls.append((r, len(gaussians), init_pose.copy(), tuple(rgb.shape)))
+        out = init_pose.copy()
+        out[0, 3] += 1.0
+        return Result(out)
+
+    monkeypatch.setattr(tracking, "refine_pose", fake_refine)
+    provider = PoseProvider(TrackingConfig(), renderer)
+    gt = frames[1]
+    assert np.array_equal(provider(gt, m.state.gaussians), gt.pose) and not calls  # used as given
+    odo = dataclasses.replace(frames[2], pose_source=PoseSource.ODOMETRY)
+    got = provider(odo, m.state.gaussians)
+    assert len(calls) == 1 and np.array_equal(calls[0][2], frames[2].pose)
+    assert calls[0][0] is renderer and calls[0][1] == len(m.state.gaussians)
+    assert calls[0][3] == (H, W, 3) and got[0, 3] == frames[2].pose[0, 3] + 1.0
+    # no pose at all: a constant-velocity guess from the poses so far, then refined
+    none = dataclasses.replace(frames[3], pose=None, pose_source=PoseSource.NONE)
+    provider(none, m.state.gaussians)
+    guess = tracking.constant_velocity_guess(provider.history[:-1])
+    np.testing.assert_allclose(calls[1][2], guess)

@@ -184,3 +184,12 @@ def test_render_graph_dispatch(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
 def test_bad_map_is_a_clean_error(tmp_path: Path, capsys) -> None:
     assert main(["-q", "eval", "recon", str(tmp_path)]) == 1
     assert "manifest.json is missing" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_run_prints_a_summary(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "m"
+    assert main(["-q", "run", *sets("source.frames=2"), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "mapped 2 frames" in text and "s/frame" in text and "Gaussians" in text
+    assert f"map: {out}" in text
