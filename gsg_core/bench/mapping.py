@@ -5,6 +5,8 @@ Runs (in this process, one after the other, each into its own map folder):
 - A: synthetic preset ``medium`` at 320x240, true poses, ``ground_truth`` detector, every
   ``holdout_every``-th frame held out, the configured defaults otherwise (feature loss on);
 - B: the same with the feature loss switched off (``mapping.w_feature=0``);
+- a revisit of A: its first frames mapped again on top of the finished map, to show that the
+  Gaussian count stays bounded on views the map has seen;
 - optionally S: a longer run (``speed_frames``, 300 in the issue) for seconds per frame, peak RSS
   and the Gaussian count over a trajectory that revisits the room.
 
@@ -28,7 +30,7 @@ log = logging.getLogger(__name__)
 TARGETS = {
     "train_psnr_db": ">= 36", "held_out_psnr_db": ">= 30", "depth_l1_cm": "<= 1",
     "miou": ">= 0.85", "macc": ">= 0.90", "seconds_per_frame": "<= 1.5 (2 cores, cpu renderer)",
-    "peak_rss_mb": "<= 3072", "gaussian_growth_last_quarter": "bounded (no growth on revisits)",
+    "peak_rss_mb": "<= 3072", "gaussian_growth_on_revisit": "bounded (no growth on revisited views)",
 }  # fmt: skip
 
 
@@ -69,6 +71,32 @@ def _quality(config: Any, out: Path, train_every: int) -> tuple[dict, dict]:
     return rec, sem
 
 
+def revisit_growth(config: Any, map_dir: Path, n_frames: int) -> dict[str, Any]:
+    """Map the first ``n_frames`` (already mapped) frames of the source again on top of the saved
+    map and report how many Gaussians that adds: the count must stay bounded on revisits."""
+    from gsg_core.mapper import Mapper, MapState, is_held_out
+    from gsg_core.pipeline import build
+    from gsg_core.store import load_map
+
+    saved = load_map(map_dir, keyframes=True)
+    comps = build(config)
+    state = MapState(saved.gaussians, saved.objects, saved.keyframes, saved.manifest.frames_seen)
+    mapper = Mapper(config.mapping, comps.renderer, state)
+    before, added, pruned, done = len(state.gaussians), 0, 0, 0
+    n_obj = len(state.objects)
+    for f in comps.source:
+        if done >= n_frames:
+            break
+        if is_held_out(f.index, config.mapping.holdout_every):
+            continue
+        rep = mapper.map_frame(f, comps.perception(f), f.pose)
+        added, pruned, done = added + rep.n_added, pruned + rep.n_pruned, done + 1
+    after = len(state.gaussians)
+    return {"frames": done, "gaussians_before": before, "added": added, "pruned": pruned,
+            "gaussians_after": after, "relative_growth": (after - before) / before if before else None,
+            "new_objects": len(state.objects) - n_obj}  # fmt: skip
+
+
 def bench_mapping(
     *,
     frames: int = 80,
@@ -80,6 +108,7 @@ def bench_mapping(
     config_path: str | None = None,
     out_dir: str | Path | None = None,
     feature_off_run: bool = True,
+    revisit_frames: int = 10,
 ) -> dict[str, Any]:
     """Run the benchmark (module docstring) and return the report as plain data."""
     extra = list(extra or [])
@@ -99,6 +128,8 @@ def bench_mapping(
                      "seconds_total": res_a.seconds_total, "peak_rss_mb": rss_a,
                      "n_gaussians": res_a.n_gaussians, "n_objects": res_a.n_objects,
                      "gaussian_count": _count_profile(res_a.gaussian_counts)}  # fmt: skip
+    if revisit_frames:
+        report["revisit"] = revisit_growth(cfg_a, root / "A", revisit_frames)
     if feature_off_run:
         cfg_b, _ = _one_run([*base, f"source.frames={frames}", *extra, "mapping.w_feature=0"],
                             root / "B", config_path)  # fmt: skip
@@ -122,6 +153,7 @@ def bench_mapping(
         "seconds_per_frame": speed["seconds_per_frame"], "speed_frames": speed["frames_mapped"],
         "peak_rss_mb": speed["peak_rss_mb"], "n_gaussians": speed["n_gaussians"],
         "gaussian_growth_last_quarter": speed["gaussian_count"].get("growth_last_quarter"),
+        "gaussian_growth_on_revisit": report.get("revisit", {}).get("relative_growth"),
         "lpips": rec["train"]["lpips"], "lpips_note": rec["lpips_note"],
     }  # fmt: skip
     return report

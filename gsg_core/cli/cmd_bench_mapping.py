@@ -24,6 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also time a run of this many frames (the issue: 300; default 0 = skip)")  # fmt: skip
     p.add_argument("--train-every", type=int, default=2, help="evaluate every k-th training view")
     p.add_argument("--preset", default="medium", choices=("small", "medium", "large"))
+    p.add_argument("--revisit-frames", type=int, default=10,
+                   help="map this many first frames again on the finished map (growth check)")  # fmt: skip
     p.add_argument(
         "--no-feature-off", action="store_true", help="skip the run without feature loss"
     )
@@ -38,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
     rep = bench_mapping(frames=args.frames, holdout_every=args.holdout_every,
                         speed_frames=args.speed_frames, train_every=args.train_every,
                         preset=args.preset, extra=args.overrides, config_path=args.config,
-                        out_dir=args.out, feature_off_run=not args.no_feature_off)  # fmt: skip
+                        out_dir=args.out, feature_off_run=not args.no_feature_off,
+                        revisit_frames=args.revisit_frames)  # fmt: skip
     if args.json:
         emit_json(rep)
         return 0
