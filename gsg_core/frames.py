@@ -425,13 +425,33 @@ class IndexedSource:
             else self.native.resized(w, h)
         )
 
+    def item_time(self, item) -> float:
+        """Timestamp of an item without reading its images."""
+        t = getattr(item, "t", None)
+        if t is not None:
+            return float(t)
+        return float(item.number) / float(getattr(self.opts, "fps", 30.0))
+
+    def index_times(self) -> list[float]:
+        """Timestamps of every selected frame (for gap reports)."""
+        return [self.item_time(it) for it in self.items]
+
+    def frames_at(self, positions: Sequence[int]) -> Iterator[Frame]:
+        """The frames at these positions of ``items`` (random access; same checks as iteration)."""
+        yield from self._frames([(p, self.items[p]) for p in positions], renumber=False)
+
     def __iter__(self) -> Iterator[Frame]:
+        yield from self._frames(list(enumerate(self.items)), renumber=True)
+
+    def _frames(self, pairs: list, renumber: bool) -> Iterator[Frame]:
         out = 0
-        for item in self.items:
+        for pos, item in pairs:
             try:
                 raw = self.load(item)
                 check_sizes(raw, self.native, self.item_name(item))
-                frame = finish_frame(raw, out, self.native, self.opts, self.dist)
+                frame = finish_frame(
+                    raw, out if renumber else pos, self.native, self.opts, self.dist
+                )
             except (SourceError, ShapeError) as exc:
                 if self.opts.on_error == "skip":
                     self.skips.add(self.item_name(item), str(exc))
@@ -468,3 +488,141 @@ def filter_items(
             continue
         kept.append(it)
     return kept
+
+
+# ---------------------------------------------------------------------------------------------
+# building a source from a run config, and what ``gsg sources inspect`` reports
+
+
+def load_source(
+    path: str | Path | None,
+    overrides: Sequence[str] = (),
+    default_type: str | None = None,
+    registry=None,
+):
+    """Build only the ``source`` section of a run config (file + ``--set``), through the registry.
+
+    Returns (plugin name, options, source). Other sections are not resolved, so inspecting or
+    recording a source does not need the detector/renderer plugins of a full run.
+    """
+    from gsg_core.config import DEFAULT_TYPES, apply_overrides, from_dict, read_yaml
+    from gsg_core.errors import ConfigError
+    from gsg_core.registry import default_registry
+
+    reg = registry or default_registry()
+    data = read_yaml(path) if path is not None else {}
+    origin = str(path) if path is not None else "<defaults>"
+    if overrides:
+        data = apply_overrides(data, list(overrides))
+        origin += " + --set"
+    body = data.get("source") or {}
+    if not isinstance(body, dict):
+        raise ConfigError(f"{origin}: source: expected a mapping with 'type', got {body!r}")
+    body = dict(body)
+    name = body.pop("type", default_type or DEFAULT_TYPES["source"])
+    spec = reg.get("source", name, where=f"{origin}: source.type")
+    options = from_dict(spec.config_cls, body, f"{origin}: source")
+    return name, options, reg.create("source", name, options)
+
+
+def _depth_stats(frame: Frame) -> dict:
+    d = frame.depth
+    valid = d[d > 0]
+    out = {"index": frame.index, "name": frame.name, "valid_fraction": float(valid.size / d.size)}
+    if valid.size:
+        out.update(min=float(valid.min()), median=float(np.median(valid)), max=float(valid.max()))
+    return out
+
+
+def _pose_summary(pose: np.ndarray | None) -> dict | None:
+    if pose is None:
+        return None
+    return {"position": pose[:3, 3].tolist(), "matrix": pose.tolist()}
+
+
+def inspect_source(source, sample: int = 5) -> dict:
+    """What a run would see: count, size, intrinsics, depth scale, depth range of ``sample``
+    frames, first/last pose, pose source, timestamp gaps and skipped frames.
+
+    Indexed datasets are sampled evenly without reading every image; streams (mcap, cameras)
+    read their first ``sample`` frames.
+    """
+    cam = source.camera
+    n = len(source)
+    info: dict = {
+        "frames": n,
+        "resolution": [cam.width, cam.height],
+        "intrinsics": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy},
+        "depth_scale": getattr(source, "depth_scale", None),
+    }
+    native = getattr(source, "native", None)
+    if native is not None and (native.width, native.height) != (cam.width, cam.height):
+        info["native_resolution"] = [native.width, native.height]
+    frames: list[Frame] = []
+    if isinstance(source, IndexedSource):
+        picks = sorted({round(i * (n - 1) / max(sample - 1, 1)) for i in range(min(sample, n))})
+        for i in picks:
+            frames.extend(source.frames_at([i]))
+    else:
+        for f in source:
+            frames.append(f)
+            if len(frames) >= sample:
+                break
+        if hasattr(source, "close"):
+            source.close()
+    info["depth"] = [_depth_stats(f) for f in frames]
+    valid = [s for s in info["depth"] if "min" in s]
+    if valid:
+        info["depth_range"] = [min(s["min"] for s in valid), max(s["max"] for s in valid)]
+    items = getattr(source, "items", None)
+    poses = [getattr(it, "pose", None) for it in items] if items is not None else None
+    if poses:
+        with_pose = [p for p in poses if p is not None]
+        info["frames_with_pose"] = len(with_pose)
+        info["frames_without_pose"] = len(poses) - len(with_pose)
+        info["first_pose"] = _pose_summary(with_pose[0] if with_pose else None)
+        info["last_pose"] = _pose_summary(with_pose[-1] if with_pose else None)
+    elif frames:
+        info["first_pose"] = _pose_summary(frames[0].pose)
+        info["last_pose"] = _pose_summary(frames[-1].pose)
+    if frames:
+        info["pose_source"] = frames[0].pose_source.value
+    times = (
+        source.index_times() if hasattr(source, "index_times") else [f.timestamp for f in frames]
+    )
+    info["gaps"] = find_gaps(times)
+    skips = getattr(source, "skips", None)
+    if skips is not None:
+        info["skipped"] = skips.count
+        info["skipped_examples"] = [{"frame": a, "reason": b} for a, b in skips.skipped[:10]]
+    for key in (
+        "invalid_poses",
+        "no_pose",
+        "unpaired",
+        "incomplete",
+        "damage",
+        "preset",
+        "color_topic",
+        "depth_topic",
+        "pose_topic",
+        "cam_params_file",
+        "n_total",
+    ):
+        if getattr(source, key, None) not in (None, ""):
+            v = getattr(source, key)
+            info[key] = str(v) if isinstance(v, Path) else v
+    return info
+
+
+def find_gaps(times: Sequence[float], factor: float = 3.0) -> list[dict]:
+    """Steps between consecutive timestamps longer than ``factor`` x the median step."""
+    if len(times) < 3:
+        return []
+    t = np.asarray(times, dtype=np.float64)
+    dt = np.diff(t)
+    med = float(np.median(dt))
+    if med <= 0:
+        return []
+    return [
+        {"after_index": int(i), "seconds": float(dt[i])} for i in np.nonzero(dt > factor * med)[0]
+    ]

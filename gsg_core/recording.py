@@ -253,3 +253,22 @@ class FrameMcapWriter:
             os.replace(self.tmp, self.path)
             return self.path
         return self.tmp
+
+
+def record_frames(frames, writer: FrameMcapWriter, max_frames: int = 0, on_frame=None) -> dict:
+    """Write frames from an iterable until it ends, ``max_frames`` are written, or Ctrl-C (the
+    file is finished either way). Returns {frames, seconds, interrupted}."""
+    import time
+
+    t0 = time.monotonic()
+    interrupted = False
+    try:
+        for frame in frames:
+            writer.write(frame)
+            if on_frame is not None:
+                on_frame(writer.count)
+            if max_frames and writer.count >= max_frames:
+                break
+    except KeyboardInterrupt:
+        interrupted = True
+    return {"frames": writer.count, "seconds": time.monotonic() - t0, "interrupted": interrupted}

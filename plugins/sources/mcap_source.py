@@ -402,6 +402,10 @@ class McapSource:
     def __len__(self) -> int:
         return len(self.items)
 
+    def index_times(self) -> list[float]:
+        """Colour stamps of every selected frame (for gap reports)."""
+        return [it.t for it in self.items]
+
     @property
     def camera(self) -> Camera:
         w, h = output_size(self.native.width, self.native.height, self.opts)

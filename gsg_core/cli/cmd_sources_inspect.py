@@ -1,0 +1,56 @@
+"""gsg sources inspect: what a run would see from its frame source."""
+
+from __future__ import annotations
+
+import argparse
+
+from gsg_core.cli.common import add_config_args, add_json_arg, emit_json
+from gsg_core.frames import inspect_source, load_source
+
+HELP = "show frame count, resolution, intrinsics, depth range and poses of a source"
+DESCRIPTION = """Open the run config's frame source and report what a run would see: frame count,
+resolution, intrinsics, depth scale, the depth range of a few frames, the first and last pose, the
+pose source, timestamp gaps and skipped frames. Only the source section of the config is read.
+
+Example:
+  gsg sources inspect --set source.type=replica --set source.path=data/room0 --json
+  gsg sources inspect -c configs/sevenscenes.yaml
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_config_args(p)
+    p.add_argument(
+        "--sample",
+        type=int,
+        default=5,
+        metavar="N",
+        help="frames whose depth range is measured (default 5)",
+    )
+    add_json_arg(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    name, options, source = load_source(args.config, args.overrides)
+    info = {"source": name, **inspect_source(source, sample=max(1, args.sample))}
+    path = getattr(options, "path", None)
+    if path is not None:
+        info["path"] = str(path)
+    if args.json:
+        emit_json(info)
+        return 0
+    for key, value in info.items():
+        if key in ("depth", "skipped_examples", "first_pose", "last_pose"):
+            continue
+        print(f"{key:>20}: {value}")
+    for key in ("first_pose", "last_pose"):
+        if info.get(key):
+            print(f"{key:>20}: position {[round(v, 4) for v in info[key]['position']]}")
+    for d in info["depth"]:
+        rng = (
+            f"{d.get('min', 0):.3f} .. {d.get('max', 0):.3f} m" if "min" in d else "no valid depth"
+        )
+        print(f"{'depth':>20}: frame {d['index']}: {rng}, {100 * d['valid_fraction']:.0f}% valid")
+    for s in info.get("skipped_examples", []):
+        print(f"{'skipped':>20}: {s['frame']}: {s['reason']}")
+    return 0
