@@ -30,6 +30,19 @@ NGRAD = 5 + NCH  # d/d(px, py, ax, ay, opac) and d/d chans
 
 
 @njit(cache=True)
+def _tile_order(n_tiles, nt):
+    """Tiles interleaved by thread: prange hands each thread one contiguous block of iterations,
+    so block r gets tiles r, r + n, r + 2n, ... and a busy image region is shared by all."""
+    perm = np.empty(n_tiles, np.int64)
+    k = 0
+    for r in range(nt):
+        for t in range(r, n_tiles, nt):
+            perm[k] = t
+            k += 1
+    return perm
+
+
+@njit(cache=True)
 def bin_gaussians(rect, width, height, ts):
     """Per-tile lists from the pixel boxes rect [M,4] (x0, x1, y0, y1 inclusive, x0 > x1: none).
 
@@ -239,7 +252,9 @@ def _forward_tile(
 
 
 @njit(cache=True, parallel=True)
-def forward(px, py, ax, ay, opac, chans, ids, want_obj, rect, offsets, lists, width, height, ts):
+def forward(
+    px, py, ax, ay, opac, chans, ids, want_obj, rect, offsets, lists, width, height, ts, n_threads
+):
     """Blend every tile. Returns color [H,W,3], depth, silhouette [H,W], feature [H,W,3], t_final [H,W], last [H,W] (number of list entries up to
     the pixel's last contributor), obj_id [H,W], obj_w [H,W], visible [M] uint8, blended pairs."""
     n_tiles = offsets.shape[0] - 1
@@ -265,7 +280,9 @@ def forward(px, py, ax, ay, opac, chans, ids, want_obj, rect, offsets, lists, wi
         cid = np.zeros(max(m, 1), np.int64)
         id_of_cid = np.zeros(1, np.int64)
     n_cid = id_of_cid.shape[0]
-    for t in prange(n_tiles):
+    perm = _tile_order(n_tiles, n_threads)
+    for k in prange(n_tiles):
+        t = perm[k]
         pairs[t] = _forward_tile(
             t,
             px,
@@ -453,13 +470,16 @@ def backward(
     g_feat,
     t_final,
     last,
+    n_threads,
 ):
     """Gradients [M, 13]: d/d(px, py, ax, ay, opac) then d/d chans[8], given dL/d of the images."""
     n_tiles = offsets.shape[0] - 1
     m = px.shape[0]
     # slots a tile never reaches (behind every pixel's last contributor) stay zero
     grad_pair = np.zeros((lists.shape[0], NGRAD), np.float32)
-    for t in prange(n_tiles):
+    perm = _tile_order(n_tiles, n_threads)
+    for k in prange(n_tiles):
+        t = perm[k]
         _backward_tile(
             t,
             px,

@@ -91,17 +91,11 @@ def _kernels():
     return _cpu_kernels
 
 
-def _chunked(fn, n_tiles: int, *args):
-    """Run a parallel kernel with small chunks of tiles so that busy or slow threads balance out."""
-    numba = _numba()
-
-    chunk = max(1, n_tiles // (16 * numba.get_num_threads()))
+def _locked(fn, *args):
+    """Run a parallel kernel, one at a time per process, telling it the thread count (numba's
+    parallel chunk-size setting is left at its default: smaller chunks measured 2x slower)."""
     with _LOCK:
-        old = numba.set_parallel_chunksize(chunk)
-        try:
-            return fn(*args)
-        finally:
-            numba.set_parallel_chunksize(old)
+        return fn(*args, _numba().get_num_threads())
 
 
 class _Rasterize(torch.autograd.Function):
@@ -130,9 +124,8 @@ class _Rasterize(torch.autograd.Function):
             order, a_pc, px, py, ax, ay, opac, rect, a_col, a_feat, ids.numpy()
         )
         offsets, lists, gstart, gpair = K.bin_gaussians(grect, W, H, ts)
-        color, depth, sil, feat, t_final, last, obj_id, obj_w, vis, pairs = _chunked(
+        color, depth, sil, feat, t_final, last, obj_id, obj_w, vis, pairs = _locked(
             K.forward,
-            len(offsets) - 1,
             gpx,
             gpy,
             gax,
@@ -211,9 +204,8 @@ class _Rasterize(torch.autograd.Function):
                 return np.zeros(shape, np.float32)
             return g.detach().to(torch.float32).contiguous().numpy()
 
-        grads = _chunked(
+        grads = _locked(
             K.backward,
-            len(offsets) - 1,
             gpx,
             gpy,
             gax,
