@@ -71,6 +71,8 @@ def test_errors_are_counted(qmap):
     assert res["objects"]["matched"] == 15
     assert res["on_edges"]["recall"] == pytest.approx(5 / 6)
     assert res["on_edges"]["precision"] == pytest.approx(5 / 6)
+    # ... while between matched objects every predicted edge is right
+    assert res["on_edges"]["precision_matched"] == 1.0
 
 
 def test_eval_graph_cli(tmp_path, monkeypatch, capsys):

@@ -45,5 +45,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"category accuracy: {'n/a' if acc is None else f'{acc:.3f}'}")
     fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
     print(f"'on' edges: precision {fmt(e['precision'])}, recall {fmt(e['recall'])} "
-          f"({e['true_positives']} of {e['predicted']} predicted, {e['ground_truth']} true)")  # fmt: skip
+          f"({e['true_positives']} of {e['predicted']} predicted, {e['ground_truth']} true); "
+          f"precision between matched objects {fmt(e['precision_matched'])}")  # fmt: skip
     return 0

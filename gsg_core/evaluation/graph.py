@@ -4,8 +4,10 @@ Ground-truth objects (``instances/objects.json``) are matched to map objects fir
 (:func:`gsg_core.evaluation.retrieval.match_ground_truth`: same label, centre inside the grown
 ground-truth box). Category accuracy is over the matched ground-truth objects. An 'on' edge is
 a true positive when both ends match a ground-truth support relation; every predicted edge
-counts for precision (an edge between spurious objects is a false positive) and every
-ground-truth relation for recall (an unmatched object's relation is a miss).
+counts for ``precision`` (an edge of a duplicate or spurious object is a false positive),
+``precision_matched`` counts only edges between matched objects (it separates the support rule
+from the map's fragmentation), and every ground-truth relation counts for recall (an unmatched
+object's relation is a miss).
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ def evaluate_graph(qm: QueryMap, gt: dict[int, GtObject], match: dict[int, int])
     n_true = sum(1 for g in gt.values() if g.parent is not None)
     pred = on_edges(qm.graph)
     tp = len(pred & true)
+    matched = set(match.values())
+    pred_matched = {e for e in pred if e[0] in matched and e[1] in matched}
     return {
         "objects": {"ground_truth": len(gt), "matched": len(match), "map": len(qm)},
         "category_accuracy": correct / len(match) if match else None,
@@ -38,6 +42,8 @@ def evaluate_graph(qm: QueryMap, gt: dict[int, GtObject], match: dict[int, int])
         "on_edges": {
             "precision": tp / len(pred) if pred else None,
             "recall": tp / n_true if n_true else None,
+            "precision_matched": tp / len(pred_matched) if pred_matched else None,
+            "predicted_between_matched": len(pred_matched),
             "true_positives": tp,
             "predicted": len(pred),
             "ground_truth": n_true,
