@@ -76,6 +76,8 @@ class QueryMap:
     """[K] int64 parent id of each row (0 = the room)."""
     kids: dict[int, list[int]] = field(default_factory=dict, init=False)
     """parent id -> rows of its children."""
+    located: np.ndarray = field(default=None, init=False)  # type: ignore[assignment]
+    """[K] bool: the object has Gaussians (a finite centre). Only these are ever returned."""
 
     def __post_init__(self) -> None:
         k = len(self.ids)
@@ -84,6 +86,7 @@ class QueryMap:
         norms = np.linalg.norm(self.features, axis=1, keepdims=True)
         self.features = (self.features / np.where(norms > 0, norms, 1.0)).astype(np.float32)
         self.row = {int(i): r for r, i in enumerate(self.ids)}
+        self.located = np.all(np.isfinite(self.centers), axis=1).reshape(k)
         # parents [K]: parent id of each object (0 = room); children rows per parent id
         self.parents = np.array([parent(self.graph, int(i)) for i in self.ids], dtype=np.int64)
         self.kids = {}
@@ -111,6 +114,7 @@ class QueryMap:
                 tuple(round(float(v), 3) for v in self.centers[r]),
             )
             for r, i in enumerate(self.ids)
+            if self.located[r]
         ]
 
 
@@ -347,9 +351,10 @@ def _embed(embedder, texts: Sequence[str], qm: QueryMap) -> np.ndarray:
     return t / np.where(n > 0, n, 1.0)
 
 
-def _ranked(scores: np.ndarray, rows: Sequence[int] | None = None) -> list[int]:
-    """Rows by descending score (ties: lower row first)."""
+def _ranked(qm: QueryMap, scores: np.ndarray, rows: Sequence[int] | None = None) -> list[int]:
+    """Located rows by descending score (ties: lower row first)."""
     rows = np.arange(len(scores)) if rows is None else np.asarray(rows, dtype=np.int64)
+    rows = rows[qm.located[rows]]
     if len(rows) == 0:
         return []
     order = np.lexsort((rows, -scores[rows]))
@@ -363,7 +368,7 @@ def semantic_scores(qm: QueryMap, text_feature: np.ndarray) -> np.ndarray:
 
 def retrieve_semantic(qm: QueryMap, query: str, top_k: int, embedder) -> list[Hit]:
     s = semantic_scores(qm, _embed(embedder, [query], qm)[0])
-    return [_hit(qm, r, s[r], "semantic") for r in _ranked(s)[:top_k]]
+    return [_hit(qm, r, s[r], "semantic") for r in _ranked(qm, s)[:top_k]]
 
 
 def retrieve_hierarchical(
@@ -378,27 +383,27 @@ def retrieve_hierarchical(
         )
         text = parsed.target if parsed.relation is None else f"{parsed.target} {parsed.anchor}"
         s = semantic_scores(qm, _embed(embedder, [text], qm)[0])
-        return [_hit(qm, r, s[r], "fallback") for r in _ranked(s)[:top_k]], f"{why}: semantic"
+        return [_hit(qm, r, s[r], "fallback") for r in _ranked(qm, s)[:top_k]], f"{why}: semantic"
     ft, fa = _embed(embedder, [parsed.target, parsed.anchor], qm)
     s_t, s_a = semantic_scores(qm, ft), semantic_scores(qm, fa)
     anchor_rows = [qm.row[p] for p in qm.kids if p != ROOM_ID and p in qm.row]
     if not anchor_rows:
-        hits = [_hit(qm, r, s_t[r], "fallback") for r in _ranked(s_t)[:top_k]]
+        hits = [_hit(qm, r, s_t[r], "fallback") for r in _ranked(qm, s_t)[:top_k]]
         return hits, "the scene graph has no object with children: semantic on the target"
     best = max(s_a[r] for r in anchor_rows)
     if best < cfg.min_anchor_score:
-        hits = [_hit(qm, r, s_t[r], "fallback") for r in _ranked(s_t)[:top_k]]
+        hits = [_hit(qm, r, s_t[r], "fallback") for r in _ranked(qm, s_t)[:top_k]]
         return hits, f"no anchor scores above {cfg.min_anchor_score}: semantic on the target"
     kept = [r for r in anchor_rows if s_a[r] >= best - cfg.anchor_margin]
     child_rows = [c for a in kept for c in qm.kids[int(qm.ids[a])]]
     combined = s_t.copy()
     for c in child_rows:
         combined[c] = s_t[c] + s_a[qm.row[int(qm.parents[c])]]
-    first = _ranked(combined, child_rows)
+    first = _ranked(qm, combined, child_rows)
     hits = [_hit(qm, r, combined[r], "hierarchical") for r in first[:top_k]]
     if len(hits) < top_k:
         done = set(first)
-        rest = [r for r in _ranked(s_t) if r not in done]
+        rest = [r for r in _ranked(qm, s_t) if r not in done]
         hits += [_hit(qm, r, s_t[r], "fallback") for r in rest[: top_k - len(hits)]]
     return hits, ""
 

@@ -226,3 +226,15 @@ def test_load_queries(tmp_path):
     p.write_text('{"query": "a", "targets": [1]}\n{oops\n')
     with pytest.raises(ConfigError, match=r"q.jsonl:2: not valid JSON"):
         load_queries(p)
+
+
+def test_objects_without_gaussians_are_never_returned(emb):
+    table = room_table(embedder=emb)
+    gauss = room_gaussians()
+    g = build_scene_graph(table, gauss.select(gauss.object_ids != 13), GraphConfig())
+    qm = query_map_from_graph(g, {o.id: o.feature for o in table})
+    assert not qm.located[qm.row[13]] and qm.located.sum() == len(ROOM) - 1
+    for mode in ("semantic", "hierarchical"):
+        hits = retrieve(qm, "the pillow on the sofa", mode, len(ROOM), emb).hits
+        assert 13 not in [h.id for h in hits] and len(hits) == len(ROOM) - 1
+    assert 13 not in {o.id for o in qm.summaries()}
