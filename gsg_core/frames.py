@@ -10,14 +10,14 @@ from __future__ import annotations
 import bisect
 import logging
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Optional
 
 import numpy as np
 
-from gsg_core.errors import ShapeError, SourceError
+from gsg_core.errors import ConfigError, ShapeError, SourceError
 from gsg_core.types import Camera, Frame, PoseSource, check_pose
 
 log = logging.getLogger(__name__)
@@ -47,17 +47,17 @@ class FrameOptions:
 
     def __post_init__(self) -> None:
         if self.stride < 1:
-            raise SourceError(f"stride must be >= 1, got {self.stride}")
+            raise ConfigError(f"stride must be >= 1, got {self.stride}")
         if self.start < 0:
-            raise SourceError(f"start must be >= 0, got {self.start}")
+            raise ConfigError(f"start must be >= 0, got {self.start}")
         if self.end is not None and self.end <= self.start:
-            raise SourceError(f"end ({self.end}) must be greater than start ({self.start})")
+            raise ConfigError(f"end ({self.end}) must be greater than start ({self.start})")
         if self.resize is not None and (self.resize[0] <= 0 or self.resize[1] <= 0):
-            raise SourceError(f"resize must be positive (width, height), got {self.resize}")
+            raise ConfigError(f"resize must be positive (width, height), got {self.resize}")
         if not (self.downscale > 0 and math.isfinite(self.downscale)):
-            raise SourceError(f"downscale must be a positive number, got {self.downscale}")
+            raise ConfigError(f"downscale must be a positive number, got {self.downscale}")
         if self.depth_trunc < 0:
-            raise SourceError(f"depth_trunc must be >= 0, got {self.depth_trunc}")
+            raise ConfigError(f"depth_trunc must be >= 0, got {self.depth_trunc}")
 
 
 PoseMode = Literal["ground_truth", "odometry", "none"]
@@ -471,25 +471,6 @@ def drop_or_raise(opts: FrameOptions, skips: SkipLog, name: str, exc: SourceErro
     raise exc
 
 
-def filter_items(
-    items: Sequence,
-    check: Callable[[object], None],
-    opts: FrameOptions,
-    skips: SkipLog,
-    name: Callable[[object], str],
-) -> list:
-    """Keep the items for which ``check`` raises no SourceError (or raise, per on_error)."""
-    kept = []
-    for it in items:
-        try:
-            check(it)
-        except SourceError as exc:
-            drop_or_raise(opts, skips, name(it), exc)
-            continue
-        kept.append(it)
-    return kept
-
-
 # ---------------------------------------------------------------------------------------------
 # building a source from a run config, and what ``gsg sources inspect`` reports
 
@@ -506,7 +487,6 @@ def load_source(
     recording a source does not need the detector/renderer plugins of a full run.
     """
     from gsg_core.config import DEFAULT_TYPES, apply_overrides, from_dict, read_yaml
-    from gsg_core.errors import ConfigError
     from gsg_core.registry import default_registry
 
     reg = registry or default_registry()

@@ -283,3 +283,20 @@ def test_sevenscenes_real_redkitchen(redkitchen: Path) -> None:
     # consecutive frames of a handheld sequence: small motion between them
     step = np.linalg.norm(frames[1].pose[:3, 3] - frames[0].pose[:3, 3])
     assert step < 0.5
+
+
+def test_tum_undistort_option_uses_the_preset_coefficients(tmp_path: Path) -> None:
+    root, _ = make_tum(tmp_path / "rgbd_dataset_freiburg1_desk", n=1)
+    yy, xx = np.mgrid[0:H, 0:W]
+    ramp = (1000 + 40 * xx + 7 * yy).astype(np.uint16) * 5  # depth varies per pixel
+    depth_file = root / (root / "depth.txt").read_text().splitlines()[-1].split()[1]
+    cv2.imwrite(str(depth_file), ramp)
+    K = (14.0, 14.0, 16.0, 12.0)  # wide angle so fr1's distortion moves pixels visibly
+    plain = next(iter(TumSource(TumConfig(path=root, intrinsics=K))))
+    und = next(iter(TumSource(TumConfig(path=root, intrinsics=K, undistort=True))))
+    assert und.camera == plain.camera  # K is kept
+    np.testing.assert_allclose(plain.depth, ramp / 5000.0, rtol=1e-6)
+    moved = (und.depth != plain.depth) & (und.depth > 0)
+    assert moved.mean() > 0.1  # the outer pixels move by one or more pixels
+    # nearest-neighbour remap: every undistorted depth value is one of the raw values
+    assert np.isin(und.depth[und.depth > 0], plain.depth).all()

@@ -211,3 +211,12 @@ def test_registered_and_configurable(tmp_path: Path) -> None:
     cfg = from_dict(spec.config_cls, {"path": str(root), "stride": 2, "resize": [16, 12]}, "source")
     src = default_registry().create("source", "replica", cfg)
     assert len(src) == 1 and src.camera.width == 16
+
+
+def test_bad_common_options_are_config_errors(tmp_path: Path) -> None:
+    from gsg_core.config import from_dict
+    from gsg_core.errors import ConfigError
+
+    for bad in ({"stride": 0}, {"start": 5, "end": 5}, {"resize": [0, 10]}, {"depth_trunc": -1.0}):
+        with pytest.raises(ConfigError):
+            from_dict(ReplicaConfig, {"path": str(tmp_path), **bad}, "source")
