@@ -9,6 +9,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 
+def _umask_mode(mode: int = 0o666) -> int:
+    """``mode`` filtered by the process umask (mkstemp creates files 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return mode & ~umask
+
+
 def _fsync_dir(path: Path) -> None:
     try:
         fd = os.open(path, os.O_RDONLY)
@@ -28,6 +35,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, _umask_mode())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -49,6 +57,7 @@ def atomic_write_with(path: str | Path, write: Callable[[Path], None]) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.fchmod(fd, _umask_mode())
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -75,6 +84,7 @@ def atomic_replace_dir(target: str | Path, build: Callable[[Path], None]) -> Pat
     parent = target.parent
     parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.new.", dir=parent))
+    os.chmod(tmp, _umask_mode(0o777))
     try:
         build(tmp)
         for p in tmp.rglob("*"):
