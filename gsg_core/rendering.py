@@ -48,6 +48,9 @@ ALL_OUTPUTS = frozenset({"color", "depth", "silhouette", "feature", "object_id"}
 class RenderOutput:
     """Rendered images (H, W from the camera); fields not requested in ``outputs`` are None.
 
+    Images are float32 (``torch_reference`` keeps the Gaussians' dtype, e.g. float64 for
+    gradcheck). Backends and their measured speed: docs/renderer.md.
+
     color:         [H,W,3] float32
     depth:         [H,W]   float32 expected camera depth sum w_i z_i (not normalised)
     silhouette:    [H,W]   float32 accumulated weight sum w_i
