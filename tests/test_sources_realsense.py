@@ -151,20 +151,25 @@ def test_software_device_frames_through_align(tmp_path: Path) -> None:
         np.testing.assert_allclose(row[W // 2 - 1 : W - 3], far, rtol=1e-5)
 
 
-def test_recording_played_back_through_pipeline(tmp_path: Path) -> None:
-    path = tmp_path / "rec.db3"
+def make_recording(path: Path, n: int = 8) -> Path:
+    """A RealSense recording of n synthetic frames: software_device -> rs.recorder."""
     cam = SoftCam()
     rec = rs.recorder(str(path), cam.dev)
     sensors = rec.query_sensors()
     sync = rs.syncer()
     cam.start(sync, (sensors[0], sensors[1]))
-    for k in range(8):
+    for k in range(n):
         cam.inject(k)
         sync.try_wait_for_frames(500)
     cam.stop()
     cam._started = ()
     del rec, sensors
     gc.collect()  # the recorder writes its file when the last reference goes
+    return path
+
+
+def test_recording_played_back_through_pipeline(tmp_path: Path) -> None:
+    path = make_recording(tmp_path / "rec.db3")
     src = open_bag(RealSenseBagConfig(path=path, timeout_ms=1000, resize=(16, 12)))
     assert src.depth_scale == pytest.approx(UNITS)
     assert src.camera.width == 16 and src.camera.fx == pytest.approx(10.0)
@@ -219,3 +224,38 @@ def test_registry_lists_both_and_reports_unavailable_live() -> None:
     if len(rs.context().query_devices()) == 0:
         with pytest.raises(PluginUnavailableError, match="no device connected"):
             reg.create("source", "realsense", RealSenseConfig())
+
+
+def test_gsg_record_writes_a_realsense_stream_to_mcap(tmp_path: Path, capsys) -> None:
+    pytest.importorskip("mcap_ros2")
+    import json
+
+    from gsg_plugins.sources.mcap_source import McapConfig, McapSource
+
+    from gsg_core.cli.main import main
+
+    path = make_recording(tmp_path / "rec.db3")
+    out = tmp_path / "lab.mcap"
+    rc = main(
+        [
+            "record",
+            "--out",
+            str(out),
+            "--set",
+            "source.type=realsense_bag",
+            "--set",
+            f"source.path={path}",
+            "--json",
+        ]
+    )
+    res = json.loads(capsys.readouterr().out)
+    assert rc == 0 and res["frames"] >= 5
+    src = McapSource(McapConfig(path=out))
+    assert src.camera.fx == 20.0 and src.camera.cx == 15.5 and len(src) == res["frames"]
+    for f in src:
+        k = _frame_k(f.rgb)
+        np.testing.assert_array_equal(f.rgb, _color(k))
+        hit = f.depth > 0
+        assert hit.mean() > 0.9
+        np.testing.assert_allclose(f.depth[hit], (_depth_raw(k) * UNITS)[hit], atol=1e-6)
+        assert f.pose is None

@@ -176,15 +176,21 @@ class RealSenseSource:
         )
 
     def _framesets(self) -> Iterator[Any]:
+        slice_ms = min(100, self.cfg.timeout_ms)
         while True:
-            ok, fs = self.frames.try_wait_for_frames(self.cfg.timeout_ms)
-            if not ok:
+            waited = 0
+            while True:  # short waits, so the end of a recording is noticed at once
+                ok, fs = self.frames.try_wait_for_frames(slice_ms)
+                if ok:
+                    break
+                waited += slice_ms
                 if self.ended():
                     return
-                raise SourceError(
-                    f"{self.name}: no frames within {self.cfg.timeout_ms} ms (camera unplugged, or "
-                    "USB bandwidth too low for the requested resolution/fps?)"
-                )
+                if waited >= self.cfg.timeout_ms:
+                    raise SourceError(
+                        f"{self.name}: no frames within {self.cfg.timeout_ms} ms (camera unplugged, "
+                        "or USB bandwidth too low for the requested resolution/fps?)"
+                    )
             yield fs
 
     def __iter__(self) -> Iterator[Frame]:
