@@ -7,8 +7,9 @@ leaves behind, so entry-point discovery runs the real code path.
 from __future__ import annotations
 
 import os
-import tomllib
 from pathlib import Path
+
+import tomllib
 
 REPO = Path(__file__).resolve().parents[1]
 THIRDPARTY = REPO / "tests" / "thirdparty_plugin"

@@ -5,17 +5,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
+from gsg_core.config import from_dict
+from gsg_core.errors import ConfigError
+from gsg_core.registry import default_registry
+from gsg_core.types import Camera, Frame
 from gsg_plugins.detectors.ground_truth import (
     SIMILAR_LABELS,
     GroundTruthDetector,
     GroundTruthDetectorConfig,
     split_mask,
 )
-
-from gsg_core.config import from_dict
-from gsg_core.errors import ConfigError
-from gsg_core.registry import default_registry
-from gsg_core.types import Camera, Frame
 
 H, W = 40, 60
 

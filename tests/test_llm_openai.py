@@ -9,10 +9,10 @@ import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import pytest
-from gsg_plugins.llm.openai_compat import OpenAICompatLLM, OpenAIConfig
 
 from gsg_core.errors import LLMError
 from gsg_core.interfaces import ObjectLabels, ObjectSummary
+from gsg_plugins.llm.openai_compat import OpenAICompatLLM, OpenAIConfig
 
 SECRET = "sk-test-DO-NOT-LEAK-4242"
 OBJECTS = [

@@ -8,6 +8,10 @@ import sys
 
 import numpy as np
 import pytest
+
+from gsg_core.errors import ConfigError
+from gsg_core.registry import default_registry
+from gsg_core.types import Camera, Detection, Frame
 from gsg_plugins.detectors.label_text import (
     LabelTextConfig,
     LabelTextEmbedder,
@@ -15,10 +19,6 @@ from gsg_plugins.detectors.label_text import (
     singular,
     text_feature,
 )
-
-from gsg_core.errors import ConfigError
-from gsg_core.registry import default_registry
-from gsg_core.types import Camera, Detection, Frame
 
 
 def _frame() -> Frame:

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from perception_fakes import build_sam, build_wrong_model, synthetic_rgb
+
+from gsg_core.errors import ModelError
+from gsg_core.types import Camera, Detection, Frame
 from gsg_plugins.detectors.sam import (
     PIXEL_MEAN,
     PIXEL_STD,
@@ -14,10 +18,6 @@ from gsg_plugins.detectors.sam import (
     resize_shape,
     upscale_logits,
 )
-from perception_fakes import build_sam, build_wrong_model, synthetic_rgb
-
-from gsg_core.errors import ModelError
-from gsg_core.types import Camera, Detection, Frame
 
 pytest.importorskip("onnxruntime")
 

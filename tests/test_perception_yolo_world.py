@@ -4,16 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from gsg_plugins.detectors.yolo_world import (
-    YoloWorldConfig,
-    YoloWorldDetector,
-    batched_nms,
-    box_iou,
-    letterbox,
-    nms,
-    parse_names,
-    unletterbox,
-)
 from perception_fakes import (
     FIXED_BOX,
     UNUSED_SOURCE,
@@ -26,6 +16,16 @@ from gsg_core.config import load_run_config
 from gsg_core.errors import ModelError
 from gsg_core.pipeline import build_one
 from gsg_core.types import Camera, Frame
+from gsg_plugins.detectors.yolo_world import (
+    YoloWorldConfig,
+    YoloWorldDetector,
+    batched_nms,
+    box_iou,
+    letterbox,
+    nms,
+    parse_names,
+    unletterbox,
+)
 
 pytest.importorskip("onnxruntime")
 

@@ -8,13 +8,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from gsg_plugins.sources.scannet import ScanNetConfig, ScanNetSource
-from gsg_plugins.sources.sevenscenes import SevenScenesConfig, SevenScenesSource
-from gsg_plugins.sources.tum import TumConfig, TumSource
 
 from gsg_core.errors import SourceError
 from gsg_core.frames import associate
 from gsg_core.types import PoseSource
+from gsg_plugins.sources.scannet import ScanNetConfig, ScanNetSource
+from gsg_plugins.sources.sevenscenes import SevenScenesConfig, SevenScenesSource
+from gsg_plugins.sources.tum import TumConfig, TumSource
 
 W, H = 32, 24
 

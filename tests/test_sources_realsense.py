@@ -12,6 +12,7 @@ import pytest
 
 rs = pytest.importorskip("pyrealsense2")  # also skips when libusb-1.0 is missing
 
+from gsg_core.errors import SourceError  # noqa: E402
 from gsg_plugins.sources.realsense import (  # noqa: E402
     RealSenseBagConfig,
     RealSenseConfig,
@@ -19,8 +20,6 @@ from gsg_plugins.sources.realsense import (  # noqa: E402
     available_live,
     open_bag,
 )
-
-from gsg_core.errors import SourceError  # noqa: E402
 
 W, H = 32, 24
 UNITS = 0.001
@@ -230,9 +229,8 @@ def test_gsg_record_writes_a_realsense_stream_to_mcap(tmp_path: Path, capsys) ->
     pytest.importorskip("mcap_ros2")
     import json
 
-    from gsg_plugins.sources.mcap_source import McapConfig, McapSource
-
     from gsg_core.cli.main import main
+    from gsg_plugins.sources.mcap_source import McapConfig, McapSource
 
     path = make_recording(tmp_path / "rec.db3")
     out = tmp_path / "lab.mcap"

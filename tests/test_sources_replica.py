@@ -8,10 +8,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from gsg_plugins.sources.replica import ReplicaConfig, ReplicaSource
 
 from gsg_core.errors import SourceError
 from gsg_core.types import PoseSource
+from gsg_plugins.sources.replica import ReplicaConfig, ReplicaSource
 
 W, H = 32, 24
 SCALE = 6553.5

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
+from gsg_core.geometry import look_at_np
 from gsg_plugins.sources.synthetic_layout import Scene
 from gsg_plugins.sources.synthetic_raycast import (
     BOX,
@@ -18,8 +20,6 @@ from gsg_plugins.sources.synthetic_raycast import (
     shade,
 )
 from gsg_plugins.sources.synthetic_textures import Texture
-
-from gsg_core.geometry import look_at_np
 
 W, H = 64, 48
 K = np.array([[50.0, 0, W / 2], [0, 50.0, H / 2], [0, 0, 1]])

@@ -5,15 +5,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from gsg_plugins.sources.synthetic import SyntheticConfig, SyntheticSource
-from gsg_plugins.sources.synthetic_layout import build_scene
-from gsg_plugins.sources.synthetic_objects import ASSET_LABELS, CLASS_NAMES
 
 from gsg_core.config import from_dict
 from gsg_core.errors import ConfigError
 from gsg_core.interfaces import FrameSource
 from gsg_core.registry import default_registry
 from gsg_core.types import PoseSource
+from gsg_plugins.sources.synthetic import SyntheticConfig, SyntheticSource
+from gsg_plugins.sources.synthetic_layout import build_scene
+from gsg_plugins.sources.synthetic_objects import ASSET_LABELS, CLASS_NAMES
 
 SMALL = dict(preset="small", frames=6, width=80, height=60)
 

@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import Literal, Optional
 
 import numpy as np
-from gsg_plugins.sources import _mcap_msgs as M
 
 from gsg_core.errors import ShapeError, SourceError
 from gsg_core.frames import (
@@ -40,6 +39,7 @@ from gsg_core.frames import (
 )
 from gsg_core.registry import PluginSpec, requires_modules
 from gsg_core.types import Camera, Frame, PoseSource
+from gsg_plugins.sources import _mcap_msgs as M
 
 log = logging.getLogger(__name__)
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from gsg_core.ground_truth import SceneChange
 from gsg_plugins.sources.synthetic_layout import (
     Scene,
     SynthObject,
@@ -22,8 +24,6 @@ from gsg_plugins.sources.synthetic_layout import (
     wall_pose,
 )
 from gsg_plugins.sources.synthetic_objects import ASSET_LABELS
-
-from gsg_core.ground_truth import SceneChange
 
 MIN_RELOCATION = 0.3
 """Metres an object's centre must move for a relocation to count."""

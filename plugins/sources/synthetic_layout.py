@@ -12,6 +12,7 @@ import copy
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from gsg_plugins.sources.synthetic_objects import (
     ASSET_LABELS,
     BUILDERS,

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from gsg_plugins.sources.synthetic_raycast import BOX, CYLINDER, SPHERE
 from gsg_plugins.sources.synthetic_textures import Texture
 

@@ -10,6 +10,7 @@ thus not part of the ground truth, as in a scanned mesh.
 from __future__ import annotations
 
 import numpy as np
+
 from gsg_plugins.sources.synthetic_layout import Scene
 from gsg_plugins.sources.synthetic_objects import CLASS_NAMES
 from gsg_plugins.sources.synthetic_raycast import BOX, CYLINDER, Primitive, cast, pixel_rays

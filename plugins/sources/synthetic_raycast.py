@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from gsg_plugins.sources.synthetic_textures import Texture, albedo
 
 BOX, CYLINDER, SPHERE = 0, 1, 2
