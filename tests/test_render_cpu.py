@@ -5,8 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from gsg_plugins.renderers import cpu
-from gsg_plugins.renderers.torch_reference import render as render_ref
 from render_reference import brute_force_render, compare, random_pose, random_scene, small_camera
 
 from gsg_core import rendering
@@ -14,6 +12,8 @@ from gsg_core.bench.render import standard_scene
 from gsg_core.gaussians import PARAM_NAMES, Gaussians
 from gsg_core.geometry import se3_exp
 from gsg_core.registry import default_registry
+from gsg_plugins.renderers import cpu
+from gsg_plugins.renderers.torch_reference import render as render_ref
 
 if not cpu.available().ok:
     pytest.skip(f"cpu renderer unavailable: {cpu.available().reason}", allow_module_level=True)

@@ -11,12 +11,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from gsg_plugins.renderers import gsplat_backend
-from gsg_plugins.renderers.torch_reference import render as render_ref
 from render_reference import brute_force_render, compare, random_pose, random_scene, small_camera
 
 from gsg_core.gaussians import PARAM_NAMES, Gaussians
 from gsg_core.geometry import se3_exp
+from gsg_plugins.renderers import gsplat_backend
+from gsg_plugins.renderers.torch_reference import render as render_ref
 
 FLOAT_OUTPUTS = ("color", "depth", "silhouette", "feature", "object_weight")
 needs_gpu = pytest.mark.skipif(

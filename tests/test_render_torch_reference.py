@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from gsg_plugins.renderers.torch_reference import render
 from render_reference import (
     brute_force_render,
     compare,
@@ -18,6 +17,7 @@ from gsg_core.gaussians import Gaussians
 from gsg_core.geometry import se3_exp
 from gsg_core.registry import default_registry
 from gsg_core.rendering import ALL_OUTPUTS
+from gsg_plugins.renderers.torch_reference import render
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
