@@ -1,8 +1,59 @@
-"""Change detection and the local map/graph update (issue: dynamic updates)."""
+"""Change detection and the local map/graph update (issue: dynamic updates).
+
+Per frame, with the pose refined and the map rendered at it:
+
+1. **Candidates** (:func:`frustum_fractions`): objects with more than ``frustum_fraction`` of their
+   Gaussians inside the frustum.
+2. **Per-object evidence** (:func:`object_verdict`, pure on images): the object is rendered alone
+   (``subset=``); its mask is where its own silhouette exceeds ``object_silhouette`` (eroded by
+   ``mask_erosion`` pixels so that a pose error of a pixel or two does not put background into it).
+   Mask pixels where the full map renders something nearer than the object (another mapped object
+   in front) are *occluded*; an object with less than ``visible_fraction`` of its mask unoccluded
+   is no candidate this frame. On the remaining pixels with a valid observed depth:
+
+   - depth: ``d = D_obs - D_obj``. More than ``front_fraction`` of pixels with ``d < -tol`` means
+     something not in the map stands in front: no verdict (a person or a new object hides it; this
+     is not evidence of absence). More than ``depth_fraction`` with ``d > tol`` means the sensor
+     sees *through* where the object was (e.g. the table top or the wall behind it): **changed**.
+     ``tol = depth_tolerance + depth_tolerance_rel * D_obj``.
+   - appearance: SSIM (``gsg_core.metrics.ssim`` with the mask) between the object's own render,
+     composited over the observation (``C_obj + (1 - S_obj) C_obs``, so that the SSIM window at the
+     mask border sees the real surroundings instead of black), and the observation. SSIM below
+     ``change_threshold`` (delta_change = 0.15): **changed** (replaced by something at a similar
+     depth that looks different). Otherwise **present**.
+
+   Depth decides first because it is what separates "background at another depth" from "the same
+   object under other lighting"; SSIM decides where depth cannot (a replacement of similar shape).
+3. **Evidence over frames** (:class:`EvidenceLog`): an object is deleted when ``evidence_frames``
+   (default 3) frames voted *changed* since its last *present* vote. One bad frame (motion blur, a
+   tracking glitch) therefore deletes nothing, and a single *present* vote resets the count.
+4. **Local update** (:func:`delete_objects`): the object's Gaussians and its table entry go; the
+   graph node goes (see :mod:`gsg_core.scene_graph`); the mapping step that follows re-associates
+   the detections against the remaining objects and starts new objects for the rest; the keyframe
+   list is cleared so that old views do not resurrect the deleted geometry.
+5. **Events** (:class:`EventStream`): "disappeared" for deletions, "appeared" for objects created
+   during the update, and a disappearance plus an appearance of the same label with feature cosine
+   at least ``moved_feature_similarity`` become one "moved" event that keeps the old id
+   (:func:`merge_moves`).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+import math
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from gsg_core.atomic import atomic_write_text
+from gsg_core.errors import ShapeError
+from gsg_core.gaussians import Gaussians, ObjectTable, object_extents
+from gsg_core.metrics import ssim
 
 
 @dataclass
@@ -15,3 +66,367 @@ class UpdateConfig:
     """delta_change: SSIM below this between the rendered object and the observation = changed."""
     frustum_fraction: float = 0.5
     """An object is a candidate when more than this fraction of its Gaussians is in the frustum."""
+    object_silhouette: float = 0.5
+    """The object's rendered mask: pixels where its own silhouette (rendered alone) exceeds this."""
+    mask_erosion: int = 1
+    """Erode the object's mask by this many pixels before comparing (tolerates small pose errors)."""
+    occlusion_tolerance: float = 0.05
+    """A mask pixel is occluded by the map when the full render is nearer than the object by more
+    than this (metres)."""
+    visible_fraction: float = 0.5
+    """An object is judged only when at least this fraction of its mask is not occluded by the map."""
+    min_pixels: int = 30
+    """Fewer comparable pixels than this: no verdict for the object in this frame."""
+    depth_tolerance: float = 0.05
+    """Absolute part of the depth tolerance (metres) between observed and rendered object depth."""
+    depth_tolerance_rel: float = 0.02
+    """Relative part of the depth tolerance (fraction of the rendered depth; sensor noise grows)."""
+    depth_fraction: float = 0.5
+    """Changed when more than this fraction of pixels shows the background behind the object."""
+    front_fraction: float = 0.5
+    """No verdict when more than this fraction of pixels sees something in front of the object."""
+    evidence_frames: int = 3
+    """Delete an object after this many frames voted 'changed' since its last 'present' vote."""
+    min_object_gaussians: int = 20
+    """Objects with fewer Gaussians are not judged (too small to compare reliably)."""
+    moved_feature_similarity: float = 0.9
+    """Disappeared + appeared objects with the same label and feature cosine >= this = 'moved'."""
+    min_appeared_observations: int = 2
+    """A new object is reported as 'appeared' only when seen in at least this many frames."""
+    asset_children: Literal["reparent", "delete"] = "reparent"
+    """Deleting an Asset: re-parent children still in the map by the support rule, or delete them."""
+
+
+Verdict = Literal["present", "changed", "occluded", "unknown"]
+
+
+@dataclass
+class ObjectEvidence:
+    """What one frame says about one object."""
+
+    object_id: int
+    verdict: Verdict
+    n_mask: int = 0
+    """Pixels of the object's eroded rendered mask."""
+    n_compared: int = 0
+    """Unoccluded mask pixels with a valid observed depth."""
+    behind_fraction: float = float("nan")
+    """Fraction of compared pixels whose observed depth lies beyond the object."""
+    front_fraction: float = float("nan")
+    """Fraction of compared pixels whose observed depth lies in front of the object."""
+    ssim: float = float("nan")
+    """Masked SSIM between the object's render (composited) and the observation."""
+    reason: str = ""
+
+
+def frustum_fractions(in_frustum: torch.Tensor, object_ids: torch.Tensor) -> dict[int, float]:
+    """Fraction of each object's Gaussians inside the frustum ({id: fraction}, ids > 0 only).
+
+    in_frustum: [N] bool from the full render; object_ids: [N] int.
+    """
+    if in_frustum.shape != object_ids.shape:
+        raise ShapeError(f"frustum_fractions: {list(in_frustum.shape)} vs {list(object_ids.shape)}")
+    ids = object_ids.long()
+    pos = ids > 0
+    if not bool(pos.any()):
+        return {}
+    n = int(ids.max()) + 1
+    total = torch.bincount(ids[pos], minlength=n)
+    inside = torch.bincount(ids[pos & in_frustum.bool()], minlength=n)
+    nz = torch.nonzero(total).flatten().tolist()
+    return {i: float(inside[i]) / float(total[i]) for i in nz}
+
+
+def erode(mask: torch.Tensor, pixels: int) -> torch.Tensor:
+    """Binary erosion of an [H,W] bool mask by a (2p+1) square. The image border does not erode
+    (an object cut by the border continues beyond it)."""
+    if pixels <= 0:
+        return mask
+    k = 2 * pixels + 1
+    m = (~mask).float()[None, None]
+    grown = F.max_pool2d(m, k, stride=1, padding=pixels)[0, 0] > 0
+    return mask & ~grown
+
+
+def object_verdict(
+    object_id: int,
+    obj_color: torch.Tensor,
+    obj_depth: torch.Tensor,
+    obj_sil: torch.Tensor,
+    full_depth: torch.Tensor,
+    full_sil: torch.Tensor,
+    obs_rgb: torch.Tensor,
+    obs_depth: torch.Tensor,
+    cfg: UpdateConfig,
+) -> ObjectEvidence:
+    """The verdict of one frame on one object (rules in the module docstring).
+
+    obj_*: the object rendered alone: colour [H,W,3], depth [H,W] (sum w z), silhouette [H,W].
+    full_*: the whole map rendered at the same pose. obs_*: the observation (rgb in [0,1], depth in
+    metres, 0 = invalid). All on one device; nothing here needs gradients.
+    """
+    with torch.no_grad():
+        mask = erode(obj_sil > cfg.object_silhouette, cfg.mask_erosion)
+        n_mask = int(mask.sum())
+        if n_mask < cfg.min_pixels:
+            return ObjectEvidence(object_id, "unknown", n_mask, reason="mask too small")
+        z_obj = obj_depth / obj_sil.clamp_min(1e-6)
+        z_full = torch.where(full_sil > 1e-6, full_depth / full_sil.clamp_min(1e-6), torch.inf)
+        unocc = mask & (z_full > z_obj - cfg.occlusion_tolerance)
+        if int(unocc.sum()) < cfg.visible_fraction * n_mask:
+            return ObjectEvidence(
+                object_id, "occluded", n_mask, int(unocc.sum()), reason="occluded by the map"
+            )
+        cmp = unocc & (obs_depth > 0)
+        n = int(cmp.sum())
+        if n < cfg.min_pixels:
+            return ObjectEvidence(
+                object_id, "unknown", n_mask, n, reason="too few pixels with depth"
+            )
+        d = (obs_depth - z_obj)[cmp]
+        tol = cfg.depth_tolerance + cfg.depth_tolerance_rel * z_obj[cmp]
+        behind = float((d > tol).float().mean())
+        front = float((d < -tol).float().mean())
+        comp = obj_color + (1.0 - obj_sil.clamp(0, 1))[..., None] * obs_rgb
+        s = float(ssim(comp, obs_rgb, mask=cmp))
+        ev = ObjectEvidence(object_id, "present", n_mask, n, behind, front, s)
+        if front > cfg.front_fraction:
+            ev.verdict, ev.reason = "occluded", "something new in front"
+        elif behind > cfg.depth_fraction:
+            ev.verdict, ev.reason = "changed", "background seen behind"
+        elif s < cfg.change_threshold:
+            ev.verdict, ev.reason = "changed", "appearance differs (SSIM)"
+        return ev
+
+
+@dataclass
+class EvidenceLog:
+    """Votes per object across frames; an object is confirmed changed after ``evidence_frames``
+    'changed' votes since its last 'present' vote ('occluded' / 'unknown' votes do not count)."""
+
+    evidence_frames: int = 3
+    streak: dict[int, int] = field(default_factory=dict)
+    """Object id -> 'changed' votes since the last 'present' vote."""
+    history: dict[int, list[tuple[int, str]]] = field(default_factory=dict)
+    """Object id -> (frame, verdict) of every decisive vote, for diagnostics."""
+
+    def add(self, frame: int, ev: ObjectEvidence) -> bool:
+        """Record one verdict; True when the object is now confirmed changed."""
+        if ev.verdict not in ("present", "changed"):
+            return False
+        self.history.setdefault(ev.object_id, []).append((frame, ev.verdict))
+        if ev.verdict == "present":
+            self.streak[ev.object_id] = 0
+            return False
+        self.streak[ev.object_id] = self.streak.get(ev.object_id, 0) + 1
+        return self.streak[ev.object_id] >= max(self.evidence_frames, 1)
+
+    def forget(self, obj_id: int) -> None:
+        self.streak.pop(obj_id, None)
+
+
+# ---------------------------------------------------------------------------------------------
+# the local map update
+
+
+def delete_objects(gaussians: Gaussians, objects: ObjectTable, ids: Iterable[int]) -> Gaussians:
+    """Remove the Gaussians and table entries of ``ids``; returns the remaining Gaussians.
+
+    Gaussians of every other object are kept unchanged, row for row, in their order.
+    """
+    ids = sorted(set(int(i) for i in ids))
+    if not ids:
+        return gaussians
+    drop = torch.isin(
+        gaussians.object_ids,
+        torch.tensor(ids, dtype=gaussians.object_ids.dtype, device=gaussians.object_ids.device),
+    )
+    for i in ids:
+        if i in objects:
+            objects.remove(i)
+    return gaussians.select(~drop)
+
+
+def relabel_object(gaussians: Gaussians, objects: ObjectTable, new_id: int, old_id: int) -> None:
+    """Give object ``new_id`` the id ``old_id`` (a 'moved' merge): its Gaussians and its table entry.
+
+    ``old_id`` must no longer be in the table (it was deleted when it disappeared). Works in place.
+    """
+    if old_id in objects:
+        raise ShapeError(f"relabel_object: id {old_id} is still in the map")
+    gaussians.object_ids[gaussians.object_ids == new_id] = old_id
+    obj = objects.remove(new_id)
+    obj.id = old_id
+    objects.objects[old_id] = obj
+
+
+# ---------------------------------------------------------------------------------------------
+# events
+
+
+@dataclass
+class ChangeEvent:
+    """One line of ``changes.jsonl``."""
+
+    type: Literal["disappeared", "appeared", "moved"]
+    object_id: int
+    label: str
+    center: list[float]
+    frame: int
+    timestamp: float
+    previous_center: list[float] | None = None
+    """Only for 'moved': where the object was."""
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        if self.type != "moved":
+            d.pop("previous_center")
+        return {
+            k: d[k]
+            for k in (
+                "type",
+                "object_id",
+                "label",
+                "center",
+                "previous_center",
+                "frame",
+                "timestamp",
+            )
+            if k in d
+        }
+
+
+@dataclass
+class Disappearance:
+    """An object deleted during the update (kept until the end to merge with an appearance)."""
+
+    object_id: int
+    label: str
+    center: np.ndarray
+    feature: np.ndarray
+    frame: int
+    timestamp: float
+
+
+@dataclass
+class Appearance:
+    """An object started during the update and still in the map at the end."""
+
+    object_id: int
+    label: str
+    center: np.ndarray
+    feature: np.ndarray
+    frame: int
+    timestamp: float
+
+
+def _cos(a: np.ndarray, b: np.ndarray) -> float:
+    na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+    if na == 0 or nb == 0:
+        return 0.0
+    return float(np.dot(a, b) / (na * nb))
+
+
+def merge_moves(
+    gone: list[Disappearance], new: list[Appearance], min_similarity: float
+) -> tuple[list[tuple[Disappearance, Appearance]], list[Disappearance], list[Appearance]]:
+    """Pair disappearances with appearances of the same label and feature cosine >= threshold.
+
+    Greedy by highest cosine, ties broken by the shorter distance between the centres (the nearest
+    same-looking object is the likeliest to be the one that was moved). Each side is used once.
+    Returns (pairs, unpaired disappearances, unpaired appearances).
+    """
+    cands = []
+    for i, g in enumerate(gone):
+        for j, a in enumerate(new):
+            if g.label != a.label:
+                continue
+            s = _cos(g.feature, a.feature)
+            if s >= min_similarity:
+                dist = float(np.linalg.norm(np.asarray(g.center) - np.asarray(a.center)))
+                cands.append((-s, dist, i, j))
+    cands.sort()
+    used_g, used_a, pairs = set(), set(), []
+    for _, _, i, j in cands:
+        if i in used_g or j in used_a:
+            continue
+        used_g.add(i)
+        used_a.add(j)
+        pairs.append((gone[i], new[j]))
+    return (
+        pairs,
+        [g for i, g in enumerate(gone) if i not in used_g],
+        [a for j, a in enumerate(new) if j not in used_a],
+    )
+
+
+def _center_list(c: np.ndarray) -> list[float]:
+    return [float(x) if math.isfinite(float(x)) else 0.0 for x in np.asarray(c).reshape(3)]
+
+
+def finalize_events(
+    gone: list[Disappearance],
+    new: list[Appearance],
+    gaussians: Gaussians,
+    objects: ObjectTable,
+    cfg: UpdateConfig,
+) -> list[ChangeEvent]:
+    """Turn the update's deletions and new objects into events, merging moves.
+
+    A merged move relabels the new object's Gaussians and table entry with the old id, in place.
+    The 'moved' event carries the frame/timestamp of whichever of the two happened later.
+    Events are sorted by frame, then type, then id.
+    """
+    pairs, lone_gone, lone_new = merge_moves(gone, new, cfg.moved_feature_similarity)
+    events: list[ChangeEvent] = []
+    for g, a in pairs:
+        relabel_object(gaussians, objects, a.object_id, g.object_id)
+        center, _, _, _ = object_extents(gaussians, g.object_id)
+        later = g if g.frame >= a.frame else a
+        events.append(
+            ChangeEvent(
+                "moved",
+                g.object_id,
+                g.label,
+                _center_list(center),
+                later.frame,
+                later.timestamp,
+                previous_center=_center_list(g.center),
+            )
+        )
+    for g in lone_gone:
+        events.append(
+            ChangeEvent(
+                "disappeared", g.object_id, g.label, _center_list(g.center), g.frame, g.timestamp
+            )
+        )
+    for a in lone_new:
+        events.append(
+            ChangeEvent(
+                "appeared", a.object_id, a.label, _center_list(a.center), a.frame, a.timestamp
+            )
+        )
+    order = {"disappeared": 0, "moved": 1, "appeared": 2}
+    events.sort(key=lambda e: (e.frame, order[e.type], e.object_id))
+    return events
+
+
+def write_events(path: str | Path, events: Iterable[ChangeEvent]) -> Path:
+    """Write ``changes.jsonl`` atomically: one JSON object per line."""
+    lines = [json.dumps(e.to_json()) for e in events]
+    return atomic_write_text(path, "".join(line + "\n" for line in lines))
+
+
+def read_events(path: str | Path) -> list[dict]:
+    """Read a ``changes.jsonl`` back as a list of dicts (blank lines skipped)."""
+    from gsg_core.errors import MapFormatError
+
+    out = []
+    for n, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError as exc:
+            raise MapFormatError(f"{path}:{n}: not a JSON line: {exc}") from None
+    return out

@@ -1,0 +1,268 @@
+"""Change-detection decisions on rendered and observed images, evidence over frames, the local
+map update and the event stream."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+
+import dynscene as ds
+import numpy as np
+import pytest
+import torch
+
+from gsg_core.changes import (
+    Appearance,
+    Disappearance,
+    EvidenceLog,
+    ObjectEvidence,
+    UpdateConfig,
+    delete_objects,
+    erode,
+    finalize_events,
+    frustum_fractions,
+    merge_moves,
+    object_verdict,
+    read_events,
+    write_events,
+)
+from gsg_core.gaussians import Gaussians, MapObject, ObjectTable
+
+OBJ_OUT = frozenset({"color", "depth", "silhouette"})
+
+
+@pytest.fixture(scope="module")
+def setup():
+    """The map (room + boxes 1, 2) rendered at the true pose, whole and per object."""
+    r = ds.renderer()
+    room = ds.map_gaussians([ds.BOX1, ds.BOX2])
+    pose = ds.true_pose()
+    P = torch.tensor(pose, dtype=torch.float32)
+    full = r.render(room, ds.CAMERA, P)
+    alone = {
+        i: r.render(room, ds.CAMERA, P, subset=room.object_ids == i, outputs=OBJ_OUT)
+        for i in (1, 2)
+    }
+    return room, pose, full, alone
+
+
+def verdict(setup, oid, rgb, depth, cfg=None):
+    _, _, full, alone = setup
+    o = alone[oid]
+    return object_verdict(
+        oid,
+        o.color,
+        o.depth,
+        o.silhouette,
+        full.depth,
+        full.silhouette,
+        rgb,
+        depth,
+        cfg or UpdateConfig(),
+    )
+
+
+def test_object_still_there_is_present(setup):
+    rgb, depth, _ = ds.observe([ds.BOX1, ds.BOX2], setup[1])
+    for oid in (1, 2):
+        ev = verdict(setup, oid, rgb, depth)
+        assert ev.verdict == "present", ev
+        assert ev.ssim > 0.5 and ev.behind_fraction < 0.3
+
+
+def test_vanished_object_is_changed_by_depth(setup):
+    """Box 1 is gone: the sensor sees the wall/floor behind it, decimetres further away."""
+    rgb, depth, _ = ds.observe([ds.BOX2], setup[1])
+    ev = verdict(setup, 1, rgb, depth)
+    assert ev.verdict == "changed" and ev.reason == "background seen behind"
+    assert ev.behind_fraction > 0.8
+    assert verdict(setup, 2, rgb, depth).verdict == "present"
+
+
+def test_replaced_by_a_different_looking_object_is_changed_by_ssim(setup):
+    """Same depth, another surface pattern (a fine checker) where box 1 was: SSIM decides."""
+    rgb, depth, ids = ds.observe([ds.BOX1, ds.BOX2], setup[1])
+    v, u = torch.meshgrid(torch.arange(rgb.shape[0]), torch.arange(rgb.shape[1]), indexing="ij")
+    checker = (((u // 2) + (v // 2)) % 2).float()[..., None].expand(-1, -1, 3) * 0.9 + 0.05
+    rgb2 = torch.where((ids == 1)[..., None], checker, rgb)
+    ev = verdict(setup, 1, rgb2, depth)
+    assert ev.verdict == "changed" and "SSIM" in ev.reason
+    assert ev.ssim < 0.15
+    assert ev.behind_fraction < 0.5  # depth alone would have said present
+
+
+def test_something_new_in_front_gives_no_verdict(setup):
+    board = ds.Box(3, (0.35, 1.2, 0.4), (0.7, 0.1, 0.9), 5)
+    rgb, depth, _ = ds.observe([ds.BOX1, ds.BOX2, board], setup[1])
+    ev = verdict(setup, 1, rgb, depth)
+    assert ev.verdict == "occluded" and ev.front_fraction > 0.5
+
+
+def test_occluded_by_the_map_gives_no_verdict():
+    """An object hidden behind another mapped object is not judged (checked on rendered depth)."""
+    H, W = 20, 20
+    sil = torch.zeros(H, W)
+    sil[5:15, 5:15] = 1.0
+    obj_depth = sil * 3.0
+    full_depth = torch.full((H, W), 1.0)  # the map renders something at 1 m in front
+    full_sil = torch.ones(H, W)
+    ev = object_verdict(
+        7,
+        torch.zeros(H, W, 3),
+        obj_depth,
+        sil,
+        full_depth,
+        full_sil,
+        torch.zeros(H, W, 3),
+        torch.full((H, W), 3.0),
+        UpdateConfig(min_pixels=10),
+    )
+    assert ev.verdict == "occluded" and ev.reason == "occluded by the map"
+
+
+def test_too_small_mask_gives_no_verdict():
+    H, W = 20, 20
+    sil = torch.zeros(H, W)
+    sil[5:8, 5:8] = 1.0
+    ev = object_verdict(
+        7,
+        torch.zeros(H, W, 3),
+        sil * 2,
+        sil,
+        sil * 2,
+        sil,
+        torch.zeros(H, W, 3),
+        torch.full((H, W), 5.0),
+        UpdateConfig(),
+    )
+    assert ev.verdict == "unknown"
+
+
+def test_one_bad_frame_deletes_nothing():
+    log = EvidenceLog(evidence_frames=3)
+    changed = ObjectEvidence(1, "changed")
+    present = ObjectEvidence(1, "present")
+    seq = [present, changed, present, present, changed, ObjectEvidence(1, "occluded"), present]
+    assert not any(log.add(i, ev) for i, ev in enumerate(seq))
+    # three 'changed' votes in a row (occluded/unknown frames in between do not break the streak)
+    log2 = EvidenceLog(evidence_frames=3)
+    seq2 = [changed, ObjectEvidence(1, "unknown"), changed, ObjectEvidence(1, "occluded"), changed]
+    out = [log2.add(i, ev) for i, ev in enumerate(seq2)]
+    assert out == [False, False, False, False, True]
+    assert [v for _, v in log2.history[1]] == ["changed"] * 3
+
+
+def test_frustum_fractions_against_a_loop():
+    g = torch.Generator().manual_seed(0)
+    ids = torch.randint(0, 6, (500,), generator=g)
+    inside = torch.rand(500, generator=g) > 0.4
+    got = frustum_fractions(inside, ids)
+    for i in range(1, 6):
+        sel = [k for k in range(500) if int(ids[k]) == i]
+        assert got[i] == pytest.approx(sum(bool(inside[k]) for k in sel) / len(sel))
+    assert 0 not in got
+
+
+def test_erode_against_brute_force():
+    g = torch.Generator().manual_seed(1)
+    m = torch.rand(12, 15, generator=g) > 0.3
+    e = erode(m, 1)
+    for y in range(12):
+        for x in range(15):
+            # outside the image counts as inside the mask: the image border is no object border
+            nb = [
+                m[yy, xx] if 0 <= yy < 12 and 0 <= xx < 15 else True
+                for yy in range(y - 1, y + 2)
+                for xx in range(x - 1, x + 2)
+            ]
+            assert bool(e[y, x]) == all(bool(b) for b in nb)
+
+
+def _table(labels: dict[int, str]) -> ObjectTable:
+    t = ObjectTable(feature_dim=2)
+    for i, lab in labels.items():
+        t.objects[i] = MapObject(i, np.array([1.0, 0.0], np.float32), 1, Counter({lab: 1}))
+    t.next_id = max(labels) + 1
+    return t
+
+
+def test_delete_objects_leaves_every_other_gaussian_untouched():
+    g = ds.map_gaussians([ds.BOX1, ds.BOX2], step=0.3, box_step=0.1)
+    table = _table({1: "box", 2: "box"})
+    before = g.select(g.object_ids != 1)
+    after = delete_objects(g, table, [1])
+    assert 1 not in table and 2 in table
+    for name in ("means", "log_radii", "opacity_logits", "colors", "features", "object_ids"):
+        assert torch.equal(getattr(after, name), getattr(before, name))
+
+
+def _gaussians_at(centers: dict[int, tuple[float, float, float]]) -> Gaussians:
+    pts, ids = [], []
+    for i, c in centers.items():
+        pts.append(np.asarray(c)[None] + np.linspace(-0.05, 0.05, 10)[:, None])
+        ids.append(np.full(10, i))
+    n = 10 * len(centers)
+    return Gaussians(
+        torch.tensor(np.concatenate(pts), dtype=torch.float32),
+        torch.zeros(n),
+        torch.zeros(n),
+        torch.zeros(n, 3),
+        torch.zeros(n, 3),
+        torch.tensor(np.concatenate(ids)),
+    )
+
+
+def test_merge_moves_pairs_same_label_and_similar_feature():
+    f = np.array([1.0, 0.0])
+    gone = [
+        Disappearance(1, "cup", np.zeros(3), f, 3, 0.3),
+        Disappearance(2, "book", np.ones(3), f, 4, 0.4),
+    ]
+    new = [
+        Appearance(9, "book", np.ones(3) * 2, np.array([0.0, 1.0]), 5, 0.5),  # dissimilar
+        Appearance(8, "cup", np.array([1.0, 0, 0]), np.array([0.99, 0.1]), 2, 0.2),
+        Appearance(7, "cup", np.array([3.0, 0, 0]), np.array([0.99, 0.1]), 6, 0.6),
+    ]
+    pairs, lone_g, lone_a = merge_moves(gone, new, 0.9)
+    assert [(p[0].object_id, p[1].object_id) for p in pairs] == [(1, 8)]  # nearer of 8 and 7
+    assert [d.object_id for d in lone_g] == [2]
+    assert sorted(a.object_id for a in lone_a) == [7, 9]
+
+
+def test_finalize_events_keeps_the_old_id_and_writes_jsonl(tmp_path):
+    g = _gaussians_at({2: (0.0, 0.0, 0.0), 5: (2.0, 1.0, 0.5), 6: (1.0, 1.0, 1.0)})
+    table = _table({2: "box", 5: "cup", 6: "plant"})
+    f = np.array([1.0, 0.0], np.float32)
+    gone = [
+        Disappearance(1, "cup", np.array([0.5, 0.5, 0.5]), f, 10, 1.0),
+        Disappearance(3, "lamp", np.array([4.0, 0.0, 1.0]), f, 12, 1.2),
+    ]
+    new = [
+        Appearance(5, "cup", np.array([2.0, 1.0, 0.5]), f, 7, 0.7),
+        Appearance(6, "plant", np.array([1.0, 1.0, 1.0]), f, 14, 1.4),
+    ]
+    events = finalize_events(gone, new, g, table, UpdateConfig())
+    kinds = [(e.type, e.object_id) for e in events]
+    assert kinds == [("moved", 1), ("disappeared", 3), ("appeared", 6)]
+    # the moved cup now carries id 1 in the table and in the Gaussians; id 5 is gone
+    assert 1 in table and 5 not in table and table[1].label == "cup"
+    assert int((g.object_ids == 1).sum()) == 10 and int((g.object_ids == 5).sum()) == 0
+    moved = events[0]
+    assert moved.previous_center == [0.5, 0.5, 0.5]
+    assert moved.center == pytest.approx([2.0, 1.0, 0.5], abs=1e-6)
+    assert moved.frame == 10  # the later of disappearance (10) and appearance (7)
+    path = write_events(tmp_path / "changes.jsonl", events)
+    lines = path.read_text().splitlines()
+    assert len(lines) == 3
+    first = json.loads(lines[0])
+    assert list(first) == [
+        "type",
+        "object_id",
+        "label",
+        "center",
+        "previous_center",
+        "frame",
+        "timestamp",
+    ]
+    assert "previous_center" not in json.loads(lines[1])
+    assert read_events(path) == [json.loads(x) for x in lines]
