@@ -5,7 +5,7 @@ ARM), needs no compiler at install time and no manual step, and compiles the ker
 (``cache=True`` keeps the machine code in ``__pycache__``, so later processes start at once). A torch
 C++ extension would need a C++ toolchain matching torch's ABI on the user's machine; a pure torch
 tile renderer is 10-20x slower than the targets. numba is the ``fast`` extra
-(``pip install 'gsg[fast]'``); without it ``available()`` says so and ``renderer.type: auto`` falls
+(a core dependency of gsg); without it ``available()`` says so and ``renderer.type: auto`` falls
 back to ``torch_reference``.
 
 Split of work (semantics: ``gsg_core.rendering``):
@@ -60,7 +60,7 @@ def available() -> Availability:
         import numba
     except Exception as exc:  # ImportError or a broken llvmlite binary
         return Availability(
-            False, f"cannot import numba: {type(exc).__name__}: {exc} (pip install 'gsg[fast]')"
+            False, f"cannot import numba: {type(exc).__name__}: {exc} (pip install numba)"
         )
     major, minor = (int(x) for x in numba.__version__.split(".")[:2])
     if (major, minor) < (0, 58):
