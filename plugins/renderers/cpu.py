@@ -4,8 +4,8 @@ Why numba: it installs from wheels on every platform torch does (Linux, macOS, W
 ARM), needs no compiler at install time and no manual step, and compiles the kernels on first use
 (``cache=True`` keeps the machine code in ``__pycache__``, so later processes start at once). A torch
 C++ extension would need a C++ toolchain matching torch's ABI on the user's machine; a pure torch
-tile renderer is 10-20x slower than the targets. numba is the ``fast`` extra
-(a core dependency of gsg); without it ``available()`` says so and ``renderer.type: auto`` falls
+tile renderer is 10-20x slower than the targets. numba is a core dependency of gsg;
+without it ``available()`` says so and ``renderer.type: auto`` falls
 back to ``torch_reference``.
 
 Split of work (semantics: ``gsg_core.rendering``):
