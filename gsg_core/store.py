@@ -5,6 +5,7 @@
     MAP/objects.json          list of objects in id order
     MAP/object_features.npy   [n_objects, D] float32, same order
     MAP/scene_graph.json      node-link graph, or null when none was built
+    MAP/config.yaml           the resolved run config (the manifest holds the same data)
     MAP/keyframes.npz         optional: the mapper's keyframes, so that ``gsg run --resume`` picks
                               up where it stopped (not needed to use the map)
 
@@ -24,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from gsg_core import __version__
 from gsg_core.atomic import atomic_replace_dir, recover_dir
@@ -41,6 +43,7 @@ OBJECTS = "objects.json"
 FEATURES = "object_features.npy"
 GRAPH = "scene_graph.json"
 KEYFRAMES = "keyframes.npz"
+CONFIG = "config.yaml"
 REQUIRED_FILES = (MANIFEST, GAUSSIANS, OBJECTS, FEATURES, GRAPH)
 
 
@@ -155,6 +158,8 @@ def save_map(
         with open(tmp / FEATURES, "wb") as f:
             np.save(f, feats.astype(np.float32), allow_pickle=False)
         (tmp / GRAPH).write_text(json.dumps(graph, default=_json_default), encoding="utf-8")
+        if config:  # for people; the same body as gsg_core.config.write_resolved
+            (tmp / CONFIG).write_text(yaml.safe_dump(config, sort_keys=False), encoding="utf-8")
         if keyframes:
             with open(tmp / KEYFRAMES, "wb") as f:
                 np.savez_compressed(f, **keyframes_to_arrays(keyframes))

@@ -138,6 +138,9 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
         "bbox_max",
     }
     assert np.load(out / "object_features.npy").shape == (2, 4)
+    import yaml
+
+    assert yaml.safe_load((out / "config.yaml").read_text()) == cfg
 
 
 def test_object_without_gaussians_has_null_center(tmp_path: Path) -> None:
