@@ -93,6 +93,14 @@ class UpdateConfig:
     """Disappeared + appeared objects with the same label and feature cosine >= this = 'moved'."""
     min_appeared_observations: int = 2
     """A new object is reported as 'appeared' only when seen in at least this many frames."""
+    judge_new_objects: bool = False
+    """gsg update: also judge objects created during the update (default: only the loaded map's)."""
+    keep_old_keyframes: bool = False
+    """gsg update: start from the loaded map's keyframes (default: the new visit's only)."""
+    depth_error_factor: float = 10.0
+    """gsg update: the mapper's densification factor for new geometry in front (the paper's 50
+    suits a first visit; on a second visit the background behind a new object is already mapped,
+    so 50 x the median depth error would leave most new objects without Gaussians)."""
     asset_children: Literal["reparent", "delete"] = "reparent"
     """Deleting an Asset: re-parent children still in the map by the support rule, or delete them."""
 
@@ -430,3 +438,134 @@ def read_events(path: str | Path) -> list[dict]:
         except json.JSONDecodeError as exc:
             raise MapFormatError(f"{path}:{n}: not a JSON line: {exc}") from None
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the per-frame step (called by gsg_core.updater, and by the mapping loop of ``gsg run`` when
+# ``update.detect_changes`` is on)
+
+
+@dataclass
+class FrameChanges:
+    """What change detection did in one frame."""
+
+    evidence: list[ObjectEvidence] = field(default_factory=list)
+    """The verdict on every candidate object."""
+    deleted: list[Disappearance] = field(default_factory=list)
+    """Objects confirmed changed and deleted in this frame (asset children included)."""
+    rows_deleted_before: int = 0
+    """How many deleted Gaussians lay before the ``frozen_rows`` given to ``step``."""
+
+
+class ChangeDetector:
+    """Change detection on a map state (``gaussians``, ``objects``, ``keyframes``) frame by frame.
+
+    ``graph`` (a scene-graph DiGraph, optional) is kept in step with deletions through
+    :func:`gsg_core.scene_graph.remove_object`. Deleting an Asset removes it; its children that
+    are not themselves confirmed changed are re-parented by the support rule (``asset_children:
+    reparent``, the default), because an asset's absence says nothing about the objects that stood
+    on it: each object's own evidence decides. If they went with the asset they collect their own
+    evidence within a few frames (and reappear, merged as 'moved', where they now are); deleting
+    them with the asset would report objects as gone that the camera still sees.
+    """
+
+    def __init__(self, cfg: UpdateConfig, renderer, graph_cfg=None, judge_ids=None) -> None:
+        self.cfg = cfg
+        self.renderer = renderer
+        self.graph_cfg = graph_cfg
+        self.judge_ids = judge_ids
+        """Callable id -> bool: which objects are judged (default: all)."""
+        self.log = EvidenceLog(cfg.evidence_frames)
+
+    def step(
+        self,
+        frame_index: int,
+        timestamp: float,
+        camera,
+        pose: np.ndarray,
+        rgb: torch.Tensor,
+        depth: torch.Tensor,
+        state,
+        graph=None,
+        frozen_rows: int = 0,
+    ) -> FrameChanges:
+        """Judge the candidate objects in this view and delete those confirmed changed.
+
+        rgb [H,W,3] in [0,1], depth [H,W] metres. Mutates ``state.gaussians``, ``state.objects``,
+        ``state.keyframes`` (cleared when anything was deleted) and ``graph``.
+        """
+        cfg = self.cfg
+        out = FrameChanges()
+        g = state.gaussians
+        if len(g) == 0 or len(state.objects) == 0:
+            return out
+        P = torch.as_tensor(pose, dtype=torch.float32, device=g.means.device)
+        with torch.no_grad():
+            full = self.renderer.render(g, camera, P, outputs=frozenset({"depth", "silhouette"}))
+            fracs = frustum_fractions(full.in_frustum, g.object_ids)
+            counts = torch.bincount(g.object_ids.clamp_min(0), minlength=1)
+            confirmed: list[int] = []
+            for oid, frac in sorted(fracs.items()):
+                if oid not in state.objects or frac <= cfg.frustum_fraction:
+                    continue
+                if self.judge_ids is not None and not self.judge_ids(oid):
+                    continue
+                if int(counts[oid]) < cfg.min_object_gaussians:
+                    continue
+                alone = self.renderer.render(
+                    g,
+                    camera,
+                    P,
+                    subset=g.object_ids == oid,
+                    outputs=frozenset({"color", "depth", "silhouette"}),
+                )
+                ev = object_verdict(
+                    oid,
+                    alone.color,
+                    alone.depth,
+                    alone.silhouette,
+                    full.depth,
+                    full.silhouette,
+                    rgb,
+                    depth,
+                    cfg,
+                )
+                out.evidence.append(ev)
+                if self.log.add(frame_index, ev):
+                    confirmed.append(oid)
+        if confirmed:
+            out.deleted, out.rows_deleted_before = self._delete(
+                confirmed, frame_index, timestamp, state, graph, frozen_rows
+            )
+        return out
+
+    def _delete(self, ids, frame_index, timestamp, state, graph, frozen_rows):
+        from gsg_core import scene_graph as sg
+
+        ids = list(ids)
+        if graph is not None and self.graph_cfg is not None:
+            extra: list[int] = []
+            for oid in ids:
+                if oid not in graph:
+                    continue
+                kids = sg.children(graph, oid)
+                keep = kids if self.cfg.asset_children == "reparent" else []
+                keep = [k for k in keep if k not in ids]
+                removed = sg.remove_object(graph, oid, self.graph_cfg, keep_children=keep)
+                extra += [r for r in removed if r != oid and r not in ids]
+            ids += extra
+        gone = []
+        for oid in ids:
+            if oid not in state.objects:
+                continue
+            o = state.objects[oid]
+            center, _, _, _ = object_extents(state.gaussians, oid)
+            gone.append(
+                Disappearance(oid, o.label, center, o.feature.copy(), frame_index, timestamp)
+            )
+            self.log.forget(oid)
+        ids_t = torch.tensor(ids, dtype=state.gaussians.object_ids.dtype)
+        before = int(torch.isin(state.gaussians.object_ids[:frozen_rows], ids_t).sum())
+        state.gaussians = delete_objects(state.gaussians, state.objects, ids)
+        state.keyframes.clear()  # old views must not resurrect the deleted geometry
+        return gone, before

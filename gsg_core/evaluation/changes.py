@@ -1,0 +1,134 @@
+"""Match detected change events (``changes.jsonl``) to the true changes (``gt/changes.json``).
+
+A true change is detected when an event of the corresponding type has the same label and lies
+within ``max_distance`` metres of where the change happened:
+
+- ``disappear``  <- a "disappeared" event whose centre is near ``before_center``;
+- ``relocate``   <- a "moved" event whose ``previous_center`` is near ``before_center`` and whose
+  ``center`` is near ``after_center``;
+- ``appear``     <- an "appeared" event whose centre is near ``after_center``.
+
+Matching is one-to-one and greedy by distance. Events that match no true change are false events.
+A relocation reported as a separate disappearance and appearance (not merged into "moved") does
+not count as detected; the two events are counted under ``relocate_split`` instead of as false.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gsg_core.ground_truth import SceneChange
+
+GT_TO_EVENT = {"disappear": "disappeared", "relocate": "moved", "appear": "appeared"}
+TYPES = ("disappear", "relocate", "appear")
+
+
+@dataclass
+class ChangeMatch:
+    """Per-scene matching result."""
+
+    total: dict[str, int] = field(default_factory=lambda: {t: 0 for t in TYPES})
+    """True changes per type."""
+    detected: dict[str, int] = field(default_factory=lambda: {t: 0 for t in TYPES})
+    """True changes matched by an event of the right type."""
+    false_events: int = 0
+    """Events that match no true change."""
+    relocate_split: int = 0
+    """Relocations reported as a disappearance + an appearance (both events present)."""
+    missed: list[dict] = field(default_factory=list)
+    """The true changes not detected (type, label, object id)."""
+    false: list[dict] = field(default_factory=list)
+    """The false events."""
+
+    def add(self, other: ChangeMatch) -> None:
+        for t in TYPES:
+            self.total[t] += other.total[t]
+            self.detected[t] += other.detected[t]
+        self.false_events += other.false_events
+        self.relocate_split += other.relocate_split
+        self.missed += other.missed
+        self.false += other.false
+
+    def rates(self) -> dict[str, float | None]:
+        out: dict[str, float | None] = {
+            t: (self.detected[t] / self.total[t] if self.total[t] else None) for t in TYPES
+        }
+        n = sum(self.total.values())
+        out["total"] = sum(self.detected.values()) / n if n else None
+        return out
+
+
+def _d(a, b) -> float:
+    if a is None or b is None:
+        return float("inf")
+    return float(np.linalg.norm(np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)))
+
+
+def _cost(gt: SceneChange, ev: dict, max_distance: float) -> float | None:
+    if ev.get("type") != GT_TO_EVENT[gt.type] or ev.get("label") != gt.label:
+        return None
+    if gt.type == "disappear":
+        c = _d(ev.get("center"), gt.before_center)
+        return c if c <= max_distance else None
+    if gt.type == "appear":
+        c = _d(ev.get("center"), gt.after_center)
+        return c if c <= max_distance else None
+    c1 = _d(ev.get("previous_center"), gt.before_center)
+    c2 = _d(ev.get("center"), gt.after_center)
+    return c1 + c2 if (c1 <= max_distance and c2 <= max_distance) else None
+
+
+def match_changes(
+    events: list[dict], truth: list[SceneChange], max_distance: float = 0.4
+) -> ChangeMatch:
+    """Match ``events`` (dicts as in changes.jsonl) to ``truth``; see the module docstring."""
+    res = ChangeMatch()
+    for t in truth:
+        res.total[t.type] += 1
+    pairs = []
+    for i, t in enumerate(truth):
+        for j, e in enumerate(events):
+            c = _cost(t, e, max_distance)
+            if c is not None:
+                pairs.append((c, i, j))
+    pairs.sort()
+    used_t, used_e = set(), set()
+    for _, i, j in pairs:
+        if i in used_t or j in used_e:
+            continue
+        used_t.add(i)
+        used_e.add(j)
+        res.detected[truth[i].type] += 1
+    # relocations split into a disappearance + an appearance
+    for i, t in enumerate(truth):
+        if i in used_t or t.type != "relocate":
+            continue
+        gone = [
+            j
+            for j, e in enumerate(events)
+            if j not in used_e
+            and e.get("type") == "disappeared"
+            and e.get("label") == t.label
+            and _d(e.get("center"), t.before_center) <= max_distance
+        ]
+        came = [
+            j
+            for j, e in enumerate(events)
+            if j not in used_e
+            and e.get("type") == "appeared"
+            and e.get("label") == t.label
+            and _d(e.get("center"), t.after_center) <= max_distance
+        ]
+        if gone and came:
+            used_e.update((gone[0], came[0]))
+            res.relocate_split += 1
+    for i, t in enumerate(truth):
+        if i not in used_t:
+            res.missed.append({"type": t.type, "label": t.label, "object_id": t.object_id})
+    for j, e in enumerate(events):
+        if j not in used_e:
+            res.false_events += 1
+            res.false.append({k: e.get(k) for k in ("type", "label", "object_id", "center")})
+    return res
