@@ -266,3 +266,79 @@ def test_finalize_events_keeps_the_old_id_and_writes_jsonl(tmp_path):
     ]
     assert "previous_center" not in json.loads(lines[1])
     assert read_events(path) == [json.loads(x) for x in lines]
+
+
+# ---------------------------------------------------------------------------------------------
+# the per-frame step on a map state
+
+
+def _state_and_graph():
+    from gsg_core import scene_graph as sg
+    from gsg_core.mapper import MapState
+
+    g = ds.map_gaussians([ds.BOX1, ds.BOX2])
+    table = _table({1: "table", 2: "cabinet"})
+    table[1].category, table[2].category = "Asset", "Asset"
+    # a small object 3 "on" box 1 in the graph only (no Gaussians: it is never judged)
+    table.objects[3] = MapObject(
+        3, np.array([1.0, 0.0], np.float32), 1, Counter({"cup": 1}), category="Ordinary"
+    )
+    cfg = sg.GraphConfig()
+    nodes = [
+        sg.ObjectNode(1, "table", "Asset", np.array(ds.BOX1.center), ds.BOX1.lo, ds.BOX1.hi, 100),
+        sg.ObjectNode(2, "cabinet", "Asset", np.array(ds.BOX2.center), ds.BOX2.lo, ds.BOX2.hi, 100),
+        sg.ObjectNode(
+            3,
+            "cup",
+            "Ordinary",
+            np.array([0.35, 2.0, 0.55]),
+            np.array([0.3, 1.95, 0.5]),
+            np.array([0.4, 2.05, 0.6]),
+            10,
+        ),
+    ]
+    graph = sg.build_graph(nodes, cfg)
+    assert sg.parent(graph, 3) == 1
+    state = MapState(g, table, keyframes=["old keyframe"])
+    return state, graph, cfg
+
+
+def test_detector_deletes_after_three_frames_and_reparents_children():
+    from gsg_core import scene_graph as sg
+    from gsg_core.changes import ChangeDetector
+
+    state, graph, gcfg = _state_and_graph()
+    r = ds.renderer()
+    det = ChangeDetector(UpdateConfig(evidence_frames=3), r, gcfg)
+    pose = ds.true_pose()
+    rgb, depth, _ = ds.observe([ds.BOX2], pose)  # box 1 is gone
+    n0 = len(state.gaussians)
+    rows1 = int((state.gaussians.object_ids == 1).sum())
+    for k in range(2):
+        fc = det.step(k, 0.1 * k, ds.CAMERA, pose, rgb, depth, state, graph, frozen_rows=n0)
+        assert not fc.deleted and 1 in state.objects and state.keyframes
+    fc = det.step(2, 0.2, ds.CAMERA, pose, rgb, depth, state, graph, frozen_rows=n0)
+    assert [d.object_id for d in fc.deleted] == [1]
+    assert fc.deleted[0].label == "table" and fc.deleted[0].frame == 2
+    assert fc.rows_deleted_before == rows1
+    assert 1 not in state.objects and int((state.gaussians.object_ids == 1).sum()) == 0
+    assert len(state.gaussians) == n0 - rows1
+    assert state.keyframes == []  # cleared
+    # the asset's node went; its child (not itself confirmed gone) now hangs from the room
+    assert 1 not in graph and 3 in graph and sg.parent(graph, 3) == sg.ROOM_ID
+    assert 2 in state.objects
+
+
+def test_detector_one_bad_frame_deletes_nothing():
+    from gsg_core.changes import ChangeDetector
+
+    state, graph, gcfg = _state_and_graph()
+    r = ds.renderer()
+    det = ChangeDetector(UpdateConfig(evidence_frames=3), r, gcfg)
+    pose = ds.true_pose()
+    good = ds.observe([ds.BOX1, ds.BOX2], pose)
+    bad = ds.observe([ds.BOX2], pose)  # one frame where box 1 looks absent
+    for k, (rgb, depth, _) in enumerate([good, bad, good, bad, bad, good]):
+        fc = det.step(k, 0.1 * k, ds.CAMERA, pose, rgb, depth, state, graph)
+        assert not fc.deleted
+    assert set(state.objects.ids()) == {1, 2, 3} and 1 in graph

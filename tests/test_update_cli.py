@@ -1,0 +1,58 @@
+"""gsg update end to end on a tiny built-in scene, and its error paths."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from gsg_core.changes import read_events
+from gsg_core.cli.main import main
+from gsg_core.store import load_map
+
+SCENE = ["--set", "source.preset=small", "--set", "source.frames=6", "--set", "source.width=96",
+         "--set", "source.height=72", "--set", "mapping.visible_pixels=20",
+         "--set", "mapping.iterations=4"]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_update_writes_map2_and_changes(tmp_path, capsys):
+    m1, m2 = tmp_path / "m1", tmp_path / "m2"
+    assert main(["-q", "run", *SCENE, "--out", str(m1)]) == 0
+    capsys.readouterr()
+    after = [*SCENE, "--set", "source.visit=after", "--set", "source.disappear=2",
+             "--set", "source.relocate=1", "--set", "source.pose_noise=true"]  # fmt: skip
+    assert main(["-q", "update", str(m1), *after, "--out", str(m2), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)  # exactly one JSON object on stdout
+    assert out["frames"] == 6 and out["map"] == str(m2)
+    assert set(out["events"]) == {"disappeared", "appeared", "moved"}
+    # the loaded map's objects that were not deleted keep their Gaussians exactly
+    assert out["unaffected_objects_changed"] == 0
+    assert out["ate_before_m"] is not None and out["ate_after_m"] is not None
+    saved = load_map(m2)
+    assert len(saved.gaussians) == out["n_gaussians"]
+    events = read_events(m2 / "changes.jsonl")
+    assert events == out["changes"]
+    for e in events:
+        assert e["type"] in ("disappeared", "appeared", "moved")
+        assert ("previous_center" in e) == (e["type"] == "moved")
+        assert len(e["center"]) == 3 and isinstance(e["frame"], int)
+        # a disappeared object is gone from the map; moved/appeared ones are in it
+        ids = saved.objects.ids()
+        assert (e["object_id"] in ids) == (e["type"] != "disappeared")
+    # the graph of MAP2 holds exactly the map's objects (plus the room)
+    nodes = {n["id"] for n in saved.graph["nodes"]} - {0}
+    assert nodes == set(saved.objects.ids())
+
+
+def test_update_needs_out(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["update", str(tmp_path / "nomap")])
+    assert exc.value.code == 2
+    assert "--out" in capsys.readouterr().err
+
+
+def test_update_of_a_missing_map_names_it(tmp_path, capsys):
+    code = main(["update", str(tmp_path / "nomap"), "--out", str(tmp_path / "m2")])
+    assert code == 1
+    assert "nomap" in capsys.readouterr().err
