@@ -84,8 +84,9 @@ class MappingConfig:
     """Adam learning rate of the log radii."""
     lr_opacity_logits: float = 5e-2
     """Adam learning rate of the opacity logits."""
-    lr_colors: float = 1e-2
-    """Adam learning rate of the colours (SplaTAM's 2.5e-3 is 0.7 dB worse on the built-in scene)."""
+    lr_colors: float = 2.5e-3
+    """Adam learning rate of the colours (1e-2 helps the first frames by 0.7 dB but loses 0.8 dB
+    over the 80-frame built-in sequence)."""
     lr_features: float = 1e-2
     """Adam learning rate of the instance features."""
     subsample: int = 2
