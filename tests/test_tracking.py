@@ -34,6 +34,7 @@ def room():
     return ds.map_gaussians([ds.BOX1, ds.BOX2], step=0.06, box_step=0.04)
 
 
+@pytest.mark.slow
 def test_recovers_a_4cm_2p5deg_perturbation(renderer, room):
     gt = ds.true_pose()
     rgb, depth = ds.render_obs(renderer, room, gt, CAM)
@@ -87,6 +88,7 @@ def test_outlier_mask_rule():
     assert bool(off.all())
 
 
+@pytest.mark.slow
 def test_adam_reduces_a_small_error(renderer, room):
     gt = ds.true_pose()
     rgb, depth = ds.render_obs(renderer, room, gt, CAM)
