@@ -91,6 +91,9 @@ class UpdateConfig:
     """Objects with fewer Gaussians are not judged (too small to compare reliably)."""
     moved_feature_similarity: float = 0.9
     """Disappeared + appeared objects with the same label and feature cosine >= this = 'moved'."""
+    fragment_distance: float = 0.15
+    """gsg update: new objects of one label closer than this (m) are merged into one before the
+    events are made (a small object that never reaches delta_pix pixels restarts every frame)."""
     min_appeared_observations: int = 2
     """A new object is reported as 'appeared' only when seen in at least this many frames."""
     judge_new_objects: bool = False

@@ -46,7 +46,9 @@ switches the rule off.
 
 Both stop after ``iterations`` steps, or earlier when a step moved the pose less than
 ``converge_translation`` and ``converge_rotation`` (``converge_patience`` steps in a row for Adam,
-one for Gauss-Newton). The returned pose is the best iterate seen.
+one for Gauss-Newton). The returned pose is the best iterate seen. A correction larger than
+``max_correction_translation`` / ``max_correction_rotation`` (15 cm / 0.1 rad, beyond any plausible
+odometry error) is rejected and the initial pose kept: it means the map does not explain the view.
 
 **Initial pose**: the source's pose when it has one (odometry / VIO; or, with ``odometry_init:
 relative``, the odometry's motion since the previous frame applied to the previous refined pose);
@@ -114,6 +116,10 @@ class TrackingConfig:
     """A pixel whose error exceeds this x the median pixel error is left out; <= 0 disables."""
     outlier_floor: float = 0.02
     """The outlier threshold is at least this (an almost perfect fit has a median error near 0)."""
+    max_correction_translation: float = 0.15
+    """A refinement that moves the camera further than this (metres) is rejected (guess kept)."""
+    max_correction_rotation: float = 0.1
+    """A refinement that turns the camera more than this (radians) is rejected (guess kept)."""
     min_pixels: int = 200
     """Fewer valid pixels than this: the frame is not refined (the initial pose is kept)."""
     normalize_depth: bool = True
@@ -223,8 +229,16 @@ def refine_pose(
     init = np.asarray(init_pose, dtype=np.float64)
     g = gaussians.detach()
     if cfg.method == "adam":
-        return _refine_adam(renderer, g, camera, rgb, depth, init, cfg)
-    return _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg)
+        res = _refine_adam(renderer, g, camera, rgb, depth, init, cfg)
+    else:
+        res = _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg)
+    dt, dr = pose_error(res.pose, init)
+    if res.refined and (dt > cfg.max_correction_translation or dr > cfg.max_correction_rotation):
+        # a correction larger than any plausible initial error: the view is not explained by the
+        # map (unmapped area, large change) and the optimum is not the pose; keep the guess
+        log.debug("tracking: correction %.3f m / %.3f rad rejected", dt, dr)
+        return replace(res, pose=init, refined=False)
+    return res
 
 
 def _not_refined(init: np.ndarray, t0: float) -> TrackingResult:

@@ -111,6 +111,44 @@ def unaffected_report(
     return changed, added
 
 
+def merge_fragments(state, born: dict[int, tuple[int, float]], distance: float
+                    ) -> dict[int, tuple[int, float]]:  # fmt: skip
+    """Merge objects started during the update that share a label and lie within ``distance`` of
+    each other (centres) into the one with the most Gaussians: a small new object that never
+    reaches delta_pix rendered pixels is not associated and restarts every frame, leaving
+    fragments of one real object. Only new objects are touched (their Gaussians are relabelled,
+    observations summed). Returns ``born`` for the surviving ids (earliest frame of each group)."""
+    ids = [i for i in sorted(born) if i in state.objects]
+    if distance <= 0 or len(ids) < 2:
+        return {i: born[i] for i in ids}
+    info = {i: object_extents(state.gaussians, i) for i in ids}
+    order = sorted(ids, key=lambda i: -info[i][3])
+    out: dict[int, tuple[int, float]] = {}
+    absorbed: set[int] = set()
+    for rep in order:
+        if rep in absorbed:
+            continue
+        out[rep] = born[rep]
+        for other in order:
+            if other == rep or other in absorbed or other in out:
+                continue
+            if state.objects[other].label != state.objects[rep].label:
+                continue
+            c1, c2 = info[rep][0], info[other][0]
+            if not (np.all(np.isfinite(c1)) and np.all(np.isfinite(c2))):
+                continue
+            if float(np.linalg.norm(c1 - c2)) > distance:
+                continue
+            o, r = state.objects[other], state.objects[rep]
+            state.gaussians.object_ids[state.gaussians.object_ids == other] = rep
+            r.n_obs += o.n_obs
+            r.label_counts.update(o.label_counts)
+            state.objects.remove(other)
+            absorbed.add(other)
+            out[rep] = min(out[rep], born[other])
+    return out
+
+
 def run_update(
     config: Any,
     map_in: str | Path,
@@ -210,6 +248,7 @@ def run_update(
         raise SourceError(f"the source ({config.source.type}) gave no frames")
 
     # appearances: objects started during the update, still present, seen often enough
+    born = merge_fragments(state, born, ucfg.fragment_distance)
     new = []
     for oid, (fi, ts) in sorted(born.items()):
         if oid not in state.objects:

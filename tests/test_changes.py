@@ -342,3 +342,20 @@ def test_detector_one_bad_frame_deletes_nothing():
         fc = det.step(k, 0.1 * k, ds.CAMERA, pose, rgb, depth, state, graph)
         assert not fc.deleted
     assert set(state.objects.ids()) == {1, 2, 3} and 1 in graph
+
+
+def test_new_object_fragments_are_merged_into_one_appearance():
+    from gsg_core.mapper import MapState
+    from gsg_core.updater import merge_fragments
+
+    g = _gaussians_at({5: (1.0, 1.0, 1.0), 6: (1.05, 1.0, 1.0), 7: (3.0, 0.0, 0.0),
+                       8: (1.02, 1.0, 1.0)})  # fmt: skip
+    g.object_ids[g.object_ids == 6] = 6  # same sizes: the lowest id (first in order) wins ties
+    table = _table({5: "book", 6: "book", 7: "book", 8: "cup"})
+    state = MapState(g, table)
+    born = {5: (4, 0.4), 6: (2, 0.2), 7: (3, 0.3), 8: (5, 0.5)}
+    out = merge_fragments(state, born, 0.15)
+    assert sorted(out) == [5, 7, 8]  # 6 joined 5 (same label, 5 cm); 7 is far; 8 is a cup
+    assert out[5] == (2, 0.2)  # the earliest frame of the group
+    assert table[5].n_obs == 2 and 6 not in table
+    assert int((g.object_ids == 5).sum()) == 20 and int((g.object_ids == 6).sum()) == 0

@@ -166,3 +166,12 @@ def test_too_few_pixels_keeps_the_initial_pose(renderer, room):
     init = ds.perturb(gt, 0.02, 1.0)
     res = refine_pose(renderer, room, CAM, rgb, depth, init, TrackingConfig())
     assert not res.refined and np.array_equal(res.pose, init)
+
+
+def test_an_implausibly_large_correction_is_rejected(renderer, room):
+    gt = ds.true_pose()
+    rgb, depth = ds.render_obs(renderer, room, gt, CAM)
+    init = ds.perturb(gt, 0.04, 2.5, seed=0)
+    cfg = TrackingConfig(max_correction_translation=0.01, iterations=3)
+    res = refine_pose(renderer, room, CAM, rgb, depth, init, cfg)
+    assert not res.refined and np.array_equal(res.pose, init)

@@ -49,6 +49,7 @@ def run_scene(
     height: int,
     edits: dict[str, int],
     extra: list[str],
+    pose_noise: bool = True,
 ) -> dict[str, Any]:
     """Map visit 1, update with visit 2, match the events; one scene's numbers."""
     from gsg_core.config import load_run_config
@@ -67,7 +68,7 @@ def run_scene(
     cfg1 = load_run_config(None, [*base, "source.visit=before"])
     run_mapping(cfg1, root / "map1")
     t1 = time.perf_counter()
-    after = [*base, "source.visit=after", "source.pose_noise=true",
+    after = [*base, "source.visit=after", f"source.pose_noise={str(pose_noise).lower()}",
              *(f"source.{k}={v}" for k, v in edits.items())]  # fmt: skip
     cfg2 = load_run_config(None, after)
     comps = build(cfg2)
@@ -99,6 +100,7 @@ def run_dynamic_bench(
     relocate: int = 3,
     appear: int = 2,
     move_assets_every: int = 3,
+    pose_noise: bool = True,
     workdir: str | Path | None = None,
     extra: list[str] | None = None,
 ) -> dict[str, Any]:
@@ -116,7 +118,8 @@ def run_dynamic_bench(
         for i in range(scenes):
             edits = scene_edits(i, disappear, relocate, appear, move_assets_every)
             r = run_scene(i, root / f"scene{i:02d}", preset=preset, frames=frames, width=width,
-                          height=height, edits=edits, extra=extra)  # fmt: skip
+                          height=height, edits=edits, extra=extra,
+                          pose_noise=pose_noise)  # fmt: skip
             total.add(r["match"])
             per_scene.append(r)
     finally:
@@ -130,7 +133,8 @@ def run_dynamic_bench(
         "setup": {"scenes": scenes, "frames_per_visit": frames, "preset": preset,
                   "width": width, "height": height, "edits_per_scene": {
                       "disappear": disappear, "relocate": relocate, "appear": appear,
-                      "move_assets_every": move_assets_every}, "overrides": extra},
+                      "move_assets_every": move_assets_every}, "pose_noise": pose_noise,
+                  "overrides": extra},
         "changes": dict(total.total),
         "changes_total": sum(total.total.values()),
         "detected": dict(total.detected),
