@@ -16,6 +16,9 @@ def setup_logging(verbosity: int) -> None:
     logging.basicConfig(
         level=level, stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s", force=True
     )
+    # numba's and onnxruntime's own debug logs drown gsg's at -v
+    for noisy in ("numba", "matplotlib", "PIL", "urllib3"):
+        logging.getLogger(noisy).setLevel(max(level, logging.WARNING))
 
 
 def progress(items: Iterable[T], total: int | None = None, desc: str = "") -> Iterator[T]:
