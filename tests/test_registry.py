@@ -153,3 +153,47 @@ def test_gsg_plugins_json_lists_builtin_and_thirdparty(tmp_path):
     assert by[("detector", "none")]["distribution"] == "gsg"
     assert all(isinstance(r["available"], bool) for r in rows)
     assert all(r["available"] or r["reason"] for r in rows)
+
+
+def _write_red_square_replica(root) -> None:
+    """3 frames of a grey wall 2 m away with a red square on it, NICE-SLAM Replica layout."""
+    import cv2
+    import numpy as np
+
+    (root / "results").mkdir(parents=True)
+    W, H = 64, 48
+    rgb = np.full((H, W, 3), 128, np.uint8)
+    rgb[14:34, 20:44] = (220, 30, 30)
+    poses = []
+    for i in range(3):
+        cv2.imwrite(str(root / "results" / f"frame{i:06d}.jpg"), rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 98])
+        cv2.imwrite(str(root / "results" / f"depth{i:06d}.png"), np.full((H, W), int(2.0 * 6553.5), np.uint16))
+        T = np.eye(4)
+        T[0, 3] = 0.002 * i
+        poses.append(" ".join(f"{v:.9f}" for v in T.reshape(-1)))
+    (root / "traj.txt").write_text("\n".join(poses) + "\n")
+    (root / "cam_params.json").write_text(json.dumps(
+        {"camera": {"w": W, "h": H, "fx": 50.0, "fy": 50.0, "cx": 32.0, "cy": 24.0, "scale": 6553.5}}))
+
+
+@pytest.mark.slow
+def test_a_run_selects_and_uses_the_thirdparty_detector(tmp_path):
+    """The integrator's path end to end: installed entry point -> selected by --set -> in the map."""
+    site = thirdparty_site(tmp_path / "site")
+    data = tmp_path / "data"
+    _write_red_square_replica(data)
+    out = tmp_path / "map"
+    proc = subprocess.run(
+        [sys.executable, "-m", "gsg_core.cli.main", "run", "--json", "--out", str(out),
+         "--set", "source.type=replica", "--set", f"source.path={data}",
+         "--set", "detector.type=example_red", "--set", "detector.min_area=50",
+         "--set", "renderer.type=torch_reference", "--set", "mapping.visible_pixels=50",
+         "--set", "mapping.iterations=3", "--set", "mapping.iterations_first=5"],
+        capture_output=True, text=True, env=env_with_paths(site, THIRDPARTY), timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    objects = json.loads((out / "objects.json").read_text())
+    assert [o["label"] for o in objects] == ["red thing"]
+    assert objects[0]["n_obs"] == 3 and objects[0]["n_gaussians"] > 0
+    written = (out / "config.yaml").read_text()
+    assert "example_red" in written and "min_area: 50" in written
