@@ -134,7 +134,10 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(args) != len(value):
                 raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
-            return tuple(_convert(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+            return tuple(
+                _convert(v, a, f"{where}[{i}]")
+                for i, (v, a) in enumerate(zip(value, args, strict=True))
+            )
         item = args[0] if args else Any
         out = [_convert(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
         return tuple(out) if origin is tuple else out
@@ -142,7 +145,10 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
         if not isinstance(value, dict):
             raise bad
         kt, vt = typing.get_args(tp) or (Any, Any)
-        return {_convert(k, kt, f"{where}.<key>"): _convert(v, vt, f"{where}.{k}") for k, v in value.items()}
+        return {
+            _convert(k, kt, f"{where}.<key>"): _convert(v, vt, f"{where}.{k}")
+            for k, v in value.items()
+        }
     if dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
             return value
@@ -248,7 +254,9 @@ def read_yaml(path: str | Path) -> dict:
     if data is None:
         return {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{p}: the top level must be a mapping of sections, got {type(data).__name__}")
+        raise ConfigError(
+            f"{p}: the top level must be a mapping of sections, got {type(data).__name__}"
+        )
     return data
 
 
@@ -289,7 +297,9 @@ def resolve(data: dict, registry: Registry, origin: str = "<config>") -> RunConf
     allowed = [*PLUGIN_SECTIONS, *core]
     for section in data:
         if section not in allowed:
-            raise ConfigError(f"{origin}: unknown section '{section}'; allowed sections: {', '.join(allowed)}")
+            raise ConfigError(
+                f"{origin}: unknown section '{section}'; allowed sections: {', '.join(allowed)}"
+            )
     kwargs: dict[str, Any] = {}
     for section, kind in PLUGIN_SECTIONS.items():
         body = data.get(section) or {}

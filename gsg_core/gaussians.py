@@ -47,7 +47,9 @@ class Gaussians:
         for name, shape in expect.items():
             t = getattr(self, name)
             if tuple(t.shape) != shape or n < 0:
-                raise ShapeError(f"Gaussians.{name}: expected shape {list(shape)}, got {list(t.shape)}")
+                raise ShapeError(
+                    f"Gaussians.{name}: expected shape {list(shape)}, got {list(t.shape)}"
+                )
 
     def __len__(self) -> int:
         return int(self.means.shape[0])
@@ -55,7 +57,9 @@ class Gaussians:
     @classmethod
     def empty(cls, device: torch.device | str = "cpu") -> Gaussians:
         z = lambda *s: torch.zeros(*s, dtype=torch.float32, device=device)  # noqa: E731
-        return cls(z(0, 3), z(0), z(0), z(0, 3), z(0, 3), torch.zeros(0, dtype=torch.int64, device=device))
+        return cls(
+            z(0, 3), z(0), z(0), z(0, 3), z(0, 3), torch.zeros(0, dtype=torch.int64, device=device)
+        )
 
     @property
     def radii(self) -> torch.Tensor:
@@ -73,7 +77,10 @@ class Gaussians:
 
     def cat(self, other: Gaussians) -> Gaussians:
         return Gaussians(
-            *(torch.cat([getattr(self, n), getattr(other, n)]) for n in (*PARAM_NAMES, "object_ids"))
+            *(
+                torch.cat([getattr(self, n), getattr(other, n)])
+                for n in (*PARAM_NAMES, "object_ids")
+            )
         )
 
     def detach(self) -> Gaussians:
@@ -109,7 +116,9 @@ class MapObject:
     def fuse(self, feature: np.ndarray | None, label: str) -> None:
         """Running-mean fusion f = (n f + f_i)/(n + 1), then renormalise; count the label."""
         if feature is not None:
-            f = (self.n_obs * self.feature + np.asarray(feature, dtype=np.float32)) / (self.n_obs + 1)
+            f = (self.n_obs * self.feature + np.asarray(feature, dtype=np.float32)) / (
+                self.n_obs + 1
+            )
             norm = float(np.linalg.norm(f))
             self.feature = (f / norm if norm > 0 else f).astype(np.float32)
         self.n_obs += 1
@@ -147,7 +156,9 @@ class ObjectTable:
         if self.feature_dim == 0:
             self.feature_dim = int(feature.shape[0])
         elif feature.shape != (self.feature_dim,):
-            raise ShapeError(f"object feature must have {self.feature_dim} dims, got {feature.shape}")
+            raise ShapeError(
+                f"object feature must have {self.feature_dim} dims, got {feature.shape}"
+            )
         obj = MapObject(id=self.next_id, feature=feature, n_obs=1, label_counts=Counter({label: 1}))
         self.objects[obj.id] = obj
         self.next_id += 1
@@ -164,7 +175,9 @@ class ObjectTable:
         return np.stack([self.objects[i].feature for i in ids]).astype(np.float32)
 
 
-def object_extents(gaussians: Gaussians, obj_id: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+def object_extents(
+    gaussians: Gaussians, obj_id: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """(center [3], bbox_min [3], bbox_max [3], n_gaussians) of one object's Gaussians.
 
     The centre is the mean of the Gaussian centres; the box spans the 2nd..98th percentile so that

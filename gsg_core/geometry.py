@@ -27,7 +27,11 @@ def so3_exp(phi: torch.Tensor) -> torch.Tensor:
     theta = torch.sqrt(theta2.clamp_min(1e-24))
     small = theta2 < 1e-8
     a = torch.where(small, 1 - theta2 / 6 + theta2 * theta2 / 120, torch.sin(theta) / theta)
-    b = torch.where(small, 0.5 - theta2 / 24 + theta2 * theta2 / 720, (1 - torch.cos(theta)) / theta2.clamp_min(1e-24))
+    b = torch.where(
+        small,
+        0.5 - theta2 / 24 + theta2 * theta2 / 720,
+        (1 - torch.cos(theta)) / theta2.clamp_min(1e-24),
+    )
     K = _skew(phi)
     eye = torch.eye(3, dtype=phi.dtype, device=phi.device).expand(K.shape)
     return eye + a * K + b * (K @ K)
@@ -42,7 +46,11 @@ def se3_exp(xi: torch.Tensor) -> torch.Tensor:
     theta = torch.sqrt(theta2.clamp_min(1e-24))
     small = theta2 < 1e-8
     b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / theta2.clamp_min(1e-24))
-    c = torch.where(small, 1.0 / 6 - theta2 / 120, (theta - torch.sin(theta)) / (theta2 * theta).clamp_min(1e-30))
+    c = torch.where(
+        small,
+        1.0 / 6 - theta2 / 120,
+        (theta - torch.sin(theta)) / (theta2 * theta).clamp_min(1e-30),
+    )
     K = _skew(phi)
     eye = torch.eye(3, dtype=xi.dtype, device=xi.device).expand(K.shape)
     V = eye + b * K + c * (K @ K)
@@ -152,7 +160,9 @@ def look_at_np(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 
     return T
 
 
-def unproject_depth(depth: torch.Tensor, fx: float, fy: float, cx: float, cy: float) -> torch.Tensor:
+def unproject_depth(
+    depth: torch.Tensor, fx: float, fy: float, cx: float, cy: float
+) -> torch.Tensor:
     """[H,W] depth -> [H,W,3] camera-frame points at pixel centres (z = depth)."""
     H, W = depth.shape
     v, u = torch.meshgrid(
@@ -168,7 +178,9 @@ def transform_points(T: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
     return pts @ T[:3, :3].transpose(0, 1) + T[:3, 3]
 
 
-def project_points(pts_cam: torch.Tensor, fx: float, fy: float, cx: float, cy: float) -> torch.Tensor:
+def project_points(
+    pts_cam: torch.Tensor, fx: float, fy: float, cx: float, cy: float
+) -> torch.Tensor:
     """[...,3] camera-frame points -> [...,2] pixel coordinates (continuous, centres at +0.5)."""
     z = pts_cam[..., 2]
     return torch.stack([fx * pts_cam[..., 0] / z + cx, fy * pts_cam[..., 1] / z + cy], -1)

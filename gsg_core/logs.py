@@ -24,11 +24,20 @@ def setup_logging(verbosity: int) -> None:
 def progress(items: Iterable[T], total: int | None = None, desc: str = "") -> Iterator[T]:
     """Iterate with a progress bar (frames done, frames/s, ETA) on stderr when both stdout and
     stderr are terminals and logging is not quieted; otherwise silently."""
-    quiet = not (sys.stdout.isatty() and sys.stderr.isatty()) or logging.getLogger().level > logging.INFO
+    quiet = (
+        not (sys.stdout.isatty() and sys.stderr.isatty())
+        or logging.getLogger().level > logging.INFO
+    )
     if quiet:
         yield from items
         return
     from tqdm import tqdm
 
-    yield from tqdm(items, total=total if total and total > 0 else None, desc=desc, unit="frame",
-                    file=sys.stderr, dynamic_ncols=True)
+    yield from tqdm(
+        items,
+        total=total if total and total > 0 else None,
+        desc=desc,
+        unit="frame",
+        file=sys.stderr,
+        dynamic_ncols=True,
+    )

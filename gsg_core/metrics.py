@@ -24,13 +24,17 @@ def _to_nchw(img: torch.Tensor) -> torch.Tensor:
     raise ShapeError(f"expected an [H,W] or [H,W,C] image, got {list(img.shape)}")
 
 
-def gaussian_window(size: int = 11, sigma: float = 1.5, dtype=torch.float32, device=None) -> torch.Tensor:
+def gaussian_window(
+    size: int = 11, sigma: float = 1.5, dtype=torch.float32, device=None
+) -> torch.Tensor:
     x = torch.arange(size, dtype=dtype, device=device) - (size - 1) / 2
     g = torch.exp(-(x * x) / (2 * sigma * sigma))
     return g / g.sum()
 
 
-def ssim_map(a: torch.Tensor, b: torch.Tensor, window: int = 11, sigma: float = 1.5) -> torch.Tensor:
+def ssim_map(
+    a: torch.Tensor, b: torch.Tensor, window: int = 11, sigma: float = 1.5
+) -> torch.Tensor:
     """Per-pixel SSIM [H,W] (mean over channels) with an 11x11 Gaussian window (sigma 1.5),
     zero padding of the local statistics and 'same'-size output (the 3DGS / SplaTAM variant)."""
     if a.shape != b.shape:
@@ -63,7 +67,9 @@ def ssim(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> 
     return m[mask].mean()
 
 
-def psnr(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None, peak: float = 1.0) -> float:
+def psnr(
+    a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None, peak: float = 1.0
+) -> float:
     """PSNR in dB of images in [0, peak] (over ``mask`` pixels when given)."""
     d = (a.float() - b.float()) ** 2
     if mask is not None:

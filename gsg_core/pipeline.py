@@ -34,7 +34,9 @@ class Components:
     llm: Any
 
 
-def build(config: RunConfig, registry: Registry | None = None, *, source: bool = True) -> Components:
+def build(
+    config: RunConfig, registry: Registry | None = None, *, source: bool = True
+) -> Components:
     """Instantiate every plugin of ``config`` (``source=False`` skips the frame source)."""
     reg = registry or default_registry()
 

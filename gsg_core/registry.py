@@ -87,13 +87,17 @@ def _validate_spec(spec: Any, kind: str, where: str) -> PluginSpec:
     if not isinstance(spec, PluginSpec):
         raise PluginLoadError(f"{where}: returned {type(spec).__name__}, expected PluginSpec")
     if spec.kind != kind:
-        raise PluginLoadError(f"{where}: spec '{spec.name}' has kind '{spec.kind}', expected '{kind}'")
+        raise PluginLoadError(
+            f"{where}: spec '{spec.name}' has kind '{spec.kind}', expected '{kind}'"
+        )
     if not spec.name or not isinstance(spec.name, str) or not spec.name.replace("_", "").isalnum():
         raise PluginLoadError(f"{where}: bad plugin name {spec.name!r} (letters, digits, _)")
     if not dataclasses.is_dataclass(spec.config_cls):
         raise PluginLoadError(f"{where}: spec '{spec.name}': config_cls must be a dataclass")
     if not callable(spec.factory) or not callable(spec.available):
-        raise PluginLoadError(f"{where}: spec '{spec.name}': factory and available must be callable")
+        raise PluginLoadError(
+            f"{where}: spec '{spec.name}': factory and available must be callable"
+        )
     if not spec.description:
         raise PluginLoadError(f"{where}: spec '{spec.name}': description is empty")
     return spec
@@ -118,7 +122,9 @@ class Registry:
         warning; it only becomes an error if a run selects a name that is then missing.
         """
         reg = cls()
-        eps = list(md.entry_points(group=ENTRY_POINT_GROUP) if entry_points is None else entry_points)
+        eps = list(
+            md.entry_points(group=ENTRY_POINT_GROUP) if entry_points is None else entry_points
+        )
         for ep in sorted(eps, key=lambda e: (e.dist.name if e.dist else "", e.name)):
             dist = ep.dist.name if ep.dist is not None else "?"
             where = f"entry point '{ep.name} = {ep.value}' (distribution {dist})"
@@ -154,7 +160,9 @@ class Registry:
             try:
                 results = caller()
             except Exception as exc:
-                raise PluginLoadError(f"{where}: {hook_name} raised {type(exc).__name__}: {exc}") from exc
+                raise PluginLoadError(
+                    f"{where}: {hook_name} raised {type(exc).__name__}: {exc}"
+                ) from exc
             for specs in results:
                 for spec in specs or []:
                     spec = _validate_spec(spec, kind, f"{where} {hook_name}")
@@ -181,7 +189,9 @@ class Registry:
             loc = f"{where}: " if where else ""
             msg = f"{loc}unknown {kind} plugin '{name}'; known: {', '.join(self.names(kind)) or '(none)'}"
             if self.broken:
-                failed = "; ".join(f"{b.entry_point} ({b.distribution}): {b.error}" for b in self.broken)
+                failed = "; ".join(
+                    f"{b.entry_point} ({b.distribution}): {b.error}" for b in self.broken
+                )
                 raise PluginLoadError(f"{msg}. Entry points that failed to load: {failed}")
             raise ConfigError(msg)
         return self._specs[kind][name].spec
@@ -191,7 +201,9 @@ class Registry:
         spec = self.get(kind, name)
         avail = spec.available()
         if not avail.ok:
-            raise PluginUnavailableError(f"{kind} plugin '{name}' is not available here: {avail.reason}")
+            raise PluginUnavailableError(
+                f"{kind} plugin '{name}' is not available here: {avail.reason}"
+            )
         return spec.factory(config)
 
     def hook(self):

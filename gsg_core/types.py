@@ -39,7 +39,9 @@ class Camera:
             if not math.isfinite(v):
                 raise ShapeError(f"camera {name} is not finite: {v}")
         if self.fx <= 0 or self.fy <= 0:
-            raise ShapeError(f"camera focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+            raise ShapeError(
+                f"camera focal lengths must be positive, got fx={self.fx}, fy={self.fy}"
+            )
         if self.width <= 0 or self.height <= 0:
             raise ShapeError(f"camera size must be positive, got {self.width}x{self.height}")
 
@@ -162,7 +164,9 @@ class Detection:
     def __post_init__(self) -> None:
         self.box = np.asarray(self.box, dtype=np.float32).reshape(-1)
         if self.box.shape != (4,):
-            raise ShapeError(f"detection '{self.label}': box must have 4 numbers, got {self.box.shape}")
+            raise ShapeError(
+                f"detection '{self.label}': box must have 4 numbers, got {self.box.shape}"
+            )
         if self.mask is not None and (self.mask.ndim != 2):
             raise ShapeError(f"detection '{self.label}': mask must be [H,W], got {self.mask.shape}")
         if self.mask is not None and self.mask.dtype != bool:

@@ -15,7 +15,9 @@ REPO = Path(__file__).resolve().parents[1]
 THIRDPARTY = REPO / "tests" / "thirdparty_plugin"
 
 
-def write_dist_info(site: Path, dist_name: str, entry_points: dict[str, str], version: str = "0.1.0") -> Path:
+def write_dist_info(
+    site: Path, dist_name: str, entry_points: dict[str, str], version: str = "0.1.0"
+) -> Path:
     """Create ``site/<dist>-<version>.dist-info`` declaring ``entry_points`` in group gsg."""
     d = site / f"{dist_name.replace('-', '_')}-{version}.dist-info"
     d.mkdir(parents=True, exist_ok=True)

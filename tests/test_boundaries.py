@@ -23,8 +23,13 @@ def test_core_never_imports_plugins():
     offenders = [
         str(p.relative_to(REPO))
         for p in (REPO / "gsg_core").rglob("*.py")
-        if any(m == "gsg_plugins" or m.startswith("gsg_plugins.") or m == "plugins" or m.startswith("plugins.")
-               for m in _imports(p))
+        if any(
+            m == "gsg_plugins"
+            or m.startswith("gsg_plugins.")
+            or m == "plugins"
+            or m.startswith("plugins.")
+            for m in _imports(p)
+        )
     ]
     assert offenders == []
 
@@ -34,7 +39,11 @@ def test_plugins_never_import_other_plugin_packages():
     for p in (REPO / "plugins").rglob("*.py"):
         pkg = p.relative_to(REPO / "plugins").parts[0]
         for m in _imports(p):
-            if m.startswith("gsg_plugins.") and m.split(".")[1] != pkg and m != "gsg_plugins._collect":
+            if (
+                m.startswith("gsg_plugins.")
+                and m.split(".")[1] != pkg
+                and m != "gsg_plugins._collect"
+            ):
                 offenders.append(f"{p.relative_to(REPO)} imports {m}")
     assert offenders == []
 

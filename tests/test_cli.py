@@ -53,7 +53,11 @@ def test_unknown_command_is_a_usage_error():
 
 
 def test_plugins_json_is_one_object_on_stdout():
-    out = subprocess.run([sys.executable, "-m", "gsg_core.cli.main", "plugins", "--json"],
-                         capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "gsg_core.cli.main", "plugins", "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     data = json.loads(out.stdout)
     assert set(data) == {"plugins", "broken"}

@@ -57,8 +57,12 @@ def _registry() -> Registry:
     reg = Registry()
     mk = lambda name, kind, cfg=Empty: PluginSpec(name, kind, cfg, lambda c: c, f"fake {kind}")  # noqa: E731
     mod = types.ModuleType("fake")
-    mod.gsg_register_sources = hookimpl(lambda: [mk("synthetic", "source", SourceCfg), mk("other", "source", OtherSourceCfg)])
-    mod.gsg_register_detectors = hookimpl(lambda: [mk("ground_truth", "detector"), mk("none", "detector")])
+    mod.gsg_register_sources = hookimpl(
+        lambda: [mk("synthetic", "source", SourceCfg), mk("other", "source", OtherSourceCfg)]
+    )
+    mod.gsg_register_detectors = hookimpl(
+        lambda: [mk("ground_truth", "detector"), mk("none", "detector")]
+    )
     mod.gsg_register_segmenters = hookimpl(lambda: [mk("none", "segmenter")])
     mod.gsg_register_embedders = hookimpl(lambda: [mk("label_text", "embedder")])
     mod.gsg_register_renderers = hookimpl(lambda: [mk("torch_reference", "renderer")])
@@ -81,10 +85,15 @@ def test_defaults_resolve_and_auto_renderer_picks_available():
 
 
 def test_values_are_typed_and_nested(tmp_path):
-    p = _write(tmp_path, "source:\n  stride: 3\n  mode: exact\n  size: [64, 48]\n  inner: {depth: 2}\nmapping:\n  w_geo: 1\n")
+    p = _write(
+        tmp_path,
+        "source:\n  stride: 3\n  mode: exact\n  size: [64, 48]\n  inner: {depth: 2}\nmapping:\n  w_geo: 1\n",
+    )
     cfg = load_run_config(p, registry=_registry())
     assert cfg.source.options.stride == 3 and cfg.source.options.size == (64, 48)
-    assert cfg.source.options.inner.depth == 2.0 and isinstance(cfg.source.options.inner.depth, float)
+    assert cfg.source.options.inner.depth == 2.0 and isinstance(
+        cfg.source.options.inner.depth, float
+    )
     assert cfg.mapping.w_geo == 1.0
 
 
@@ -99,13 +108,17 @@ def test_unknown_key_names_file_path_and_allowed_keys(tmp_path):
 
 def test_unknown_nested_key_has_full_path(tmp_path):
     p = _write(tmp_path, "source:\n  inner:\n    dpth: 3\n")
-    with pytest.raises(ConfigError, match=r"source\.inner: unknown key 'dpth'; allowed keys: depth"):
+    with pytest.raises(
+        ConfigError, match=r"source\.inner: unknown key 'dpth'; allowed keys: depth"
+    ):
         load_run_config(p, registry=_registry())
 
 
 def test_unknown_section(tmp_path):
     p = _write(tmp_path, "mappin:\n  w_geo: 1\n")
-    with pytest.raises(ConfigError, match=r"unknown section 'mappin'; allowed sections: source, detector"):
+    with pytest.raises(
+        ConfigError, match=r"unknown section 'mappin'; allowed sections: source, detector"
+    ):
         load_run_config(p, registry=_registry())
 
 
@@ -129,7 +142,10 @@ def test_wrong_type_names_key_and_expected_type(tmp_path, text, match):
 
 def test_unknown_plugin_lists_known_ones(tmp_path):
     p = _write(tmp_path, "detector:\n  type: yolo\n")
-    with pytest.raises(ConfigError, match=r"detector\.type: unknown detector plugin 'yolo'; known: ground_truth, none"):
+    with pytest.raises(
+        ConfigError,
+        match=r"detector\.type: unknown detector plugin 'yolo'; known: ground_truth, none",
+    ):
         load_run_config(p, registry=_registry())
 
 
@@ -180,8 +196,14 @@ def test_resolved_config_round_trips(tmp_path):
     cfg = load_run_config(None, ["source.size=[8, 6]", "source.stride=4"], registry=reg)
     path = write_resolved(cfg, tmp_path / "out")
     data = yaml.safe_load(path.read_text())
-    assert data["source"] == {"type": "synthetic", "path": "data", "stride": 4, "mode": "fast",
-                              "size": [8, 6], "inner": {"depth": 1.0}}
+    assert data["source"] == {
+        "type": "synthetic",
+        "path": "data",
+        "stride": 4,
+        "mode": "fast",
+        "size": [8, 6],
+        "inner": {"depth": 1.0},
+    }
     again = load_run_config(path, registry=reg)
     assert to_dict(again.source) == to_dict(cfg.source) and again.mapping == cfg.mapping
 

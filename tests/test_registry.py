@@ -33,8 +33,14 @@ def _module(name: str, **hooks) -> types.ModuleType:
 
 
 def _spec(name="thing", kind="detector", **kw) -> PluginSpec:
-    return PluginSpec(name, kind, kw.pop("config_cls", Cfg), kw.pop("factory", lambda c: ("made", c.k)),
-                      kw.pop("description", "a test plugin"), **kw)
+    return PluginSpec(
+        name,
+        kind,
+        kw.pop("config_cls", Cfg),
+        kw.pop("factory", lambda c: ("made", c.k)),
+        kw.pop("description", "a test plugin"),
+        **kw,
+    )
 
 
 def test_builtin_plugins_are_found_through_entry_points():
@@ -47,7 +53,9 @@ def test_builtin_plugins_are_found_through_entry_points():
 
 def test_register_create_and_unknown_name_lists_known():
     reg = Registry()
-    reg.register_module(_module("m1", gsg_register_detectors=lambda: [_spec("a"), _spec("b")]), "m1", "dist1")
+    reg.register_module(
+        _module("m1", gsg_register_detectors=lambda: [_spec("a"), _spec("b")]), "m1", "dist1"
+    )
     assert reg.names("detector") == ["a", "b"]
     assert reg.create("detector", "a", Cfg(k=7)) == ("made", 7)
     with pytest.raises(ConfigError, match=r"unknown detector plugin 'zzz'; known: a, b"):
@@ -56,9 +64,13 @@ def test_register_create_and_unknown_name_lists_known():
 
 def test_duplicate_name_names_both_entry_points():
     reg = Registry()
-    reg.register_module(_module("m1", gsg_register_detectors=lambda: [_spec("a")]), "first", "dist1")
+    reg.register_module(
+        _module("m1", gsg_register_detectors=lambda: [_spec("a")]), "first", "dist1"
+    )
     with pytest.raises(PluginLoadError, match=r"duplicate detector plugin 'a'.*second.*first"):
-        reg.register_module(_module("m2", gsg_register_detectors=lambda: [_spec("a")]), "second", "dist2")
+        reg.register_module(
+            _module("m2", gsg_register_detectors=lambda: [_spec("a")]), "second", "dist2"
+        )
 
 
 @pytest.mark.parametrize(
@@ -83,7 +95,9 @@ def test_hook_that_raises_is_named():
         raise RuntimeError("kaboom")
 
     reg = Registry()
-    with pytest.raises(PluginLoadError, match=r"'myplugin'.*gsg_register_detectors raised RuntimeError: kaboom"):
+    with pytest.raises(
+        PluginLoadError, match=r"'myplugin'.*gsg_register_detectors raised RuntimeError: kaboom"
+    ):
         reg.register_module(_module("m", gsg_register_detectors=boom), "myplugin", "mydist")
 
 
@@ -97,7 +111,12 @@ def test_unavailable_plugin_says_why():
 
 def _load_from(site, monkeypatch) -> Registry:
     monkeypatch.syspath_prepend(str(site))
-    eps = [ep for dist in md.distributions(path=[str(site)]) for ep in dist.entry_points if ep.group == "gsg"]
+    eps = [
+        ep
+        for dist in md.distributions(path=[str(site)])
+        for ep in dist.entry_points
+        if ep.group == "gsg"
+    ]
     return Registry.load(entry_points=eps)
 
 
@@ -120,7 +139,9 @@ def test_broken_third_party_plugin_warns_and_is_named_when_selected(tmp_path, mo
     reg = _load_from(tmp_path, monkeypatch)
     assert [b.entry_point for b in reg.broken] == ["broken"]
     assert "broken-plugin" in caplog.text and "needs libfoo.so" in caplog.text
-    with pytest.raises(PluginLoadError, match=r"unknown detector plugin 'foo'.*broken \(broken-plugin\).*libfoo"):
+    with pytest.raises(
+        PluginLoadError, match=r"unknown detector plugin 'foo'.*broken \(broken-plugin\).*libfoo"
+    ):
         reg.get("detector", "foo")
 
 
@@ -145,7 +166,10 @@ def test_gsg_plugins_json_lists_builtin_and_thirdparty(tmp_path):
     thirdparty_site(tmp_path)
     out = subprocess.run(
         [sys.executable, "-m", "gsg_core.cli.main", "plugins", "--json"],
-        capture_output=True, text=True, env=env_with_paths(tmp_path, THIRDPARTY), check=True,
+        capture_output=True,
+        text=True,
+        env=env_with_paths(tmp_path, THIRDPARTY),
+        check=True,
     )
     rows = json.loads(out.stdout)["plugins"]
     by = {(r["kind"], r["name"]): r for r in rows}
@@ -166,14 +190,34 @@ def _write_red_square_replica(root) -> None:
     rgb[14:34, 20:44] = (220, 30, 30)
     poses = []
     for i in range(3):
-        cv2.imwrite(str(root / "results" / f"frame{i:06d}.jpg"), rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 98])
-        cv2.imwrite(str(root / "results" / f"depth{i:06d}.png"), np.full((H, W), int(2.0 * 6553.5), np.uint16))
+        cv2.imwrite(
+            str(root / "results" / f"frame{i:06d}.jpg"),
+            rgb[..., ::-1],
+            [cv2.IMWRITE_JPEG_QUALITY, 98],
+        )
+        cv2.imwrite(
+            str(root / "results" / f"depth{i:06d}.png"),
+            np.full((H, W), int(2.0 * 6553.5), np.uint16),
+        )
         T = np.eye(4)
         T[0, 3] = 0.002 * i
         poses.append(" ".join(f"{v:.9f}" for v in T.reshape(-1)))
     (root / "traj.txt").write_text("\n".join(poses) + "\n")
-    (root / "cam_params.json").write_text(json.dumps(
-        {"camera": {"w": W, "h": H, "fx": 50.0, "fy": 50.0, "cx": 32.0, "cy": 24.0, "scale": 6553.5}}))
+    (root / "cam_params.json").write_text(
+        json.dumps(
+            {
+                "camera": {
+                    "w": W,
+                    "h": H,
+                    "fx": 50.0,
+                    "fy": 50.0,
+                    "cx": 32.0,
+                    "cy": 24.0,
+                    "scale": 6553.5,
+                }
+            }
+        )
+    )
 
 
 @pytest.mark.slow
@@ -184,12 +228,35 @@ def test_a_run_selects_and_uses_the_thirdparty_detector(tmp_path):
     _write_red_square_replica(data)
     out = tmp_path / "map"
     proc = subprocess.run(
-        [sys.executable, "-m", "gsg_core.cli.main", "run", "--json", "--out", str(out),
-         "--set", "source.type=replica", "--set", f"source.path={data}",
-         "--set", "detector.type=example_red", "--set", "detector.min_area=50",
-         "--set", "renderer.type=torch_reference", "--set", "mapping.visible_pixels=50",
-         "--set", "mapping.iterations=3", "--set", "mapping.iterations_first=5"],
-        capture_output=True, text=True, env=env_with_paths(site, THIRDPARTY), timeout=600,
+        [
+            sys.executable,
+            "-m",
+            "gsg_core.cli.main",
+            "run",
+            "--json",
+            "--out",
+            str(out),
+            "--set",
+            "source.type=replica",
+            "--set",
+            f"source.path={data}",
+            "--set",
+            "detector.type=example_red",
+            "--set",
+            "detector.min_area=50",
+            "--set",
+            "renderer.type=torch_reference",
+            "--set",
+            "mapping.visible_pixels=50",
+            "--set",
+            "mapping.iterations=3",
+            "--set",
+            "mapping.iterations_first=5",
+        ],
+        capture_output=True,
+        text=True,
+        env=env_with_paths(site, THIRDPARTY),
+        timeout=600,
     )
     assert proc.returncode == 0, proc.stderr
     objects = json.loads((out / "objects.json").read_text())

@@ -35,16 +35,20 @@ def run(args: argparse.Namespace) -> int:
                 "description": ls.spec.description,
             }
         )
-    broken = [{"entry_point": b.entry_point, "distribution": b.distribution, "error": b.error}
-              for b in reg.broken]
+    broken = [
+        {"entry_point": b.entry_point, "distribution": b.distribution, "error": b.error}
+        for b in reg.broken
+    ]
     if args.json:
         emit_json({"plugins": rows, "broken": broken})
         return 0
     width = max((len(r["name"]) for r in rows), default=4)
     for r in rows:
         state = "yes" if r["available"] else f"no: {r['reason']}"
-        print(f"{r['kind']:<10} {r['name']:<{width}}  [{r['distribution']}]  {r['description']}  "
-              f"(available: {state})")
+        print(
+            f"{r['kind']:<10} {r['name']:<{width}}  [{r['distribution']}]  {r['description']}  "
+            f"(available: {state})"
+        )
     for b in broken:
         print(f"BROKEN     {b['entry_point']}  [{b['distribution']}]  {b['error']}")
     return 0

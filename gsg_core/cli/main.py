@@ -65,7 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
         if group is not None:
             if group not in groups:
                 gp = sub.add_parser(group, help=GROUPS[group], description=GROUPS[group])
-                groups[group] = gp.add_subparsers(dest="subcommand", metavar="SUBCOMMAND", required=True)
+                groups[group] = gp.add_subparsers(
+                    dest="subcommand", metavar="SUBCOMMAND", required=True
+                )
             target, sub_name = groups[group], name[len(group) + 1 :]
         else:
             target, sub_name = sub, name
@@ -108,8 +110,10 @@ def main(argv: list[str] | None = None) -> int:
             traceback.print_exc()
         else:
             log.debug("unexpected error", exc_info=True)
-        print(f"gsg: unexpected error: {type(exc).__name__}: {exc} (run with -v for the traceback)",
-              file=sys.stderr)
+        print(
+            f"gsg: unexpected error: {type(exc).__name__}: {exc} (run with -v for the traceback)",
+            file=sys.stderr,
+        )
         return 1
 
 

@@ -48,8 +48,18 @@ class KeepMasks:
 
 
 PLUGIN_SPECS = [
-    PluginSpec("none", "detector", NoDetectorConfig, lambda cfg: NoDetector(),
-               "no detections: geometry and colour only, everything is background"),
-    PluginSpec("none", "segmenter", KeepMasksConfig, KeepMasks,
-               "keep the detector's own masks (for detectors that output masks)"),
+    PluginSpec(
+        "none",
+        "detector",
+        NoDetectorConfig,
+        lambda cfg: NoDetector(),
+        "no detections: geometry and colour only, everything is background",
+    ),
+    PluginSpec(
+        "none",
+        "segmenter",
+        KeepMasksConfig,
+        KeepMasks,
+        "keep the detector's own masks (for detectors that output masks)",
+    ),
 ]

@@ -38,12 +38,25 @@ class RedRegionDetector:
         for i in range(1, n):
             x, y, w, h, area = stats[i]
             if area >= self.cfg.min_area:
-                out.append(Detection(box=np.array([x, y, x + w, y + h]), label=self.cfg.label,
-                                     score=1.0, mask=labels == i))
+                out.append(
+                    Detection(
+                        box=np.array([x, y, x + w, y + h]),
+                        label=self.cfg.label,
+                        score=1.0,
+                        mask=labels == i,
+                    )
+                )
         return out
 
 
 @hookimpl
 def gsg_register_detectors():
-    return [PluginSpec("example_red", "detector", RedConfig, RedRegionDetector,
-                       "example third-party detector: connected regions of red pixels")]
+    return [
+        PluginSpec(
+            "example_red",
+            "detector",
+            RedConfig,
+            RedRegionDetector,
+            "example third-party detector: connected regions of red pixels",
+        )
+    ]
