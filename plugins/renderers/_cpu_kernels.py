@@ -27,19 +27,24 @@ ALPHA_MIN = 1.0 / 255.0
 T_MIN = 1e-4
 NCH = 8
 NGRAD = 5 + NCH  # d/d(px, py, ax, ay, opac) and d/d chans
+LANES = 16  # pixels of a tile row handled as one vector (a compile-time size)
 
 
-@njit(cache=True)
-def _tile_order(n_tiles, nt):
-    """Tiles interleaved by thread: prange hands each thread one contiguous block of iterations,
-    so block r gets tiles r, r + n, r + 2n, ... and a busy image region is shared by all."""
-    perm = np.empty(n_tiles, np.int64)
-    k = 0
-    for r in range(nt):
-        for t in range(r, n_tiles, nt):
-            perm[k] = t
-            k += 1
-    return perm
+def _f32_at_least(c: float) -> np.float32:
+    """The smallest float32 >= c: for a float32 x, x >= c exactly when x >= this."""
+    f = np.float32(c)
+    return f if float(f) >= c else np.nextafter(f, np.float32(np.inf))
+
+
+# float32 constants, so that the pixel loops stay float32 (a float64 literal would promote them)
+_AMIN = _f32_at_least(ALPHA_MIN)
+_AMAX = np.float32(ALPHA_MAX)
+_TMIN = _f32_at_least(T_MIN)
+_ONE = np.float32(1.0)
+_ZERO = np.float32(0.0)
+# the backward's per-Gaussian sums over pixels may be reordered (vectorised); no decision depends
+# on them. The forward's pixel loop has no float reduction and needs no fastmath.
+_FM_BWD = {"nsz", "reassoc", "contract", "arcp"}
 
 
 @njit(cache=True)
@@ -47,65 +52,53 @@ def bin_gaussians(rect, width, height, ts):
     """Per-tile lists from the pixel boxes rect [M,4] (x0, x1, y0, y1 inclusive, x0 > x1: none).
 
     Returns offsets [n_tiles+1] int64 (tile t's list is lists[offsets[t]:offsets[t+1]], in
-    increasing Gaussian index = depth order), lists [pairs] int32, gstart [M+1] int64 and gpair
-    [pairs] int64 (the list slots of Gaussian g are gpair[gstart[g]:gstart[g+1]]).
+    increasing Gaussian index = depth order) and lists [pairs] int32.
     """
     m = rect.shape[0]
     ntx = (width + ts - 1) // ts
     nty = (height + ts - 1) // ts
-    counts = np.zeros(ntx * nty, np.int64)
-    gstart = np.zeros(m + 1, np.int64)
+    counts = np.zeros(ntx * nty + 1, np.int64)
     for g in range(m):
-        k = 0
         if rect[g, 0] <= rect[g, 1] and rect[g, 2] <= rect[g, 3]:
             for ty in range(rect[g, 2] // ts, rect[g, 3] // ts + 1):
                 for tx in range(rect[g, 0] // ts, rect[g, 1] // ts + 1):
-                    counts[ty * ntx + tx] += 1
-                    k += 1
-        gstart[g + 1] = gstart[g] + k
-    offsets = np.zeros(ntx * nty + 1, np.int64)
-    for t in range(ntx * nty):
-        offsets[t + 1] = offsets[t] + counts[t]
-    total = offsets[-1]
-    lists = np.empty(total, np.int32)
-    gpair = np.empty(total, np.int64)
+                    counts[ty * ntx + tx + 1] += 1
+    offsets = np.cumsum(counts)
+    lists = np.empty(offsets[-1], np.int32)
     fill = offsets[:-1].copy()
     for g in range(m):
         if rect[g, 0] > rect[g, 1] or rect[g, 2] > rect[g, 3]:
             continue
-        k = gstart[g]
         for ty in range(rect[g, 2] // ts, rect[g, 3] // ts + 1):
             for tx in range(rect[g, 0] // ts, rect[g, 1] // ts + 1):
                 t = ty * ntx + tx
                 lists[fill[t]] = g
-                gpair[k] = fill[t]
                 fill[t] += 1
-                k += 1
-    return offsets, lists, gstart, gpair
+    return offsets, lists
 
 
-@njit(cache=True, inline="always")
-def _falloff(g, lo, hi, centre, a, o, out_e, out_d):
-    """out_e[k] = o * exp(-a d_k²), out_d[k] = d_k for pixel centres d_k = lo + k + 0.5 - centre.
+@njit(cache=True)
+def _tile_falloff(lo, hi, origin, n, centre, a, o, out_e, out_d):
+    """Over n pixel columns (or rows) origin + k: out_e[k] = o exp(-a d_k²) inside [lo, hi] and 0
+    outside, out_d[k] = d_k = origin + k + 0.5 - centre (float32 out).
 
-    Three exps per run instead of one per pixel: exp(-a d_{k+1}²) = exp(-a d_k²) r_k with
-    r_k = exp(-a (2 d_k + 1)) and r_{k+1} = r_k exp(-2a). Inside a cut-off box a d² <= ln 255
-    (and a <= 23 once the run is longer than one pixel), so nothing overflows.
+    float64 recurrence, three exps per run instead of one per pixel: exp(-a d_{k+1}²) =
+    exp(-a d_k²) r_k with r_k = exp(-a (2 d_k + 1)), r_{k+1} = r_k exp(-2a). Inside a cut-off
+    box a d² <= ln 255 (and a <= 23 once the run is longer than one pixel): nothing overflows.
+    Not fastmath: forward and backward must get bit-identical alphas.
     """
-    c = float(centre[g])
-    aa = float(a[g])
-    d = lo + 0.5 - c
-    e = o * math.exp(-aa * d * d)
-    n = hi - lo + 1
-    out_d[0] = d
-    out_e[0] = e
-    if n > 1:
-        r = math.exp(-aa * (2.0 * d + 1.0))
-        q = math.exp(-2.0 * aa)
-        for k in range(1, n):
+    for k in range(n):
+        out_e[k] = 0.0
+        out_d[k] = origin + k + 0.5 - centre
+    d = lo + 0.5 - centre
+    e = o * math.exp(-a * d * d)
+    out_e[lo - origin] = e
+    if hi > lo:
+        r = math.exp(-a * (2.0 * d + 1.0))
+        q = math.exp(-2.0 * a)
+        for k in range(lo - origin + 1, hi - origin + 1):
             e *= r
             r *= q
-            out_d[k] = d + k
             out_e[k] = e
 
 
@@ -138,15 +131,24 @@ def _forward_tile(
     obj_w,
     visible,
 ):
+    """Blend tile t.
+
+    The pixel loops vectorise: per-pixel state lives in chunks of LANES pixels of a tile row
+    (S[row chunk, channel, lane], constant inner sizes, so the compiler sees independent
+    accesses), every Gaussian runs branch-free over whole chunks with alpha set to 0 where the
+    contract skips the pair, and lanes outside the image start with T = 0 (never blend).
+    """
     ntx = (width + ts - 1) // ts
     X0 = (t % ntx) * ts
     Y0 = (t // ntx) * ts
     tw = min(ts, width - X0)
     th = min(ts, height - Y0)
-    npix = tw * th
-    T = np.ones(npix)
-    acc = np.zeros((npix, NCH))
-    lst = np.zeros(npix, np.int32)
+    nchk = (ts + LANES - 1) // LANES
+    S = np.zeros((th * nchk, NCH + 1, LANES), np.float32)  # channels 0..7: sums, 8: T
+    lst = np.zeros((th * nchk, LANES), np.int32)
+    for ly in range(th):
+        for lx in range(tw):
+            S[ly * nchk + lx // LANES, NCH, lx % LANES] = 1.0
     start = offsets[t]
     n_list = offsets[t + 1] - start
     # object ids of the tile's Gaussians -> local 0..n_ids-1 (in order of first appearance)
@@ -162,12 +164,12 @@ def _forward_tile(
                 uid[n_ids] = k
                 n_ids += 1
             lid[j] = table[k]
-    accid = np.zeros((npix, max(n_ids, 1)), np.float32)
-    ex = np.empty(ts)
-    ey = np.empty(ts)
-    dx = np.empty(ts)
-    dy = np.empty(ts)
-    n_done = 0
+    accid = np.zeros((max(n_ids, 1), th * nchk, LANES), np.float32)
+    ex = np.empty(nchk * LANES, np.float32)
+    dx = np.empty(nchk * LANES, np.float32)
+    ey = np.empty(th, np.float32)
+    dy = np.empty(th, np.float32)
+    n_live = tw * th
     pairs = 0
     for j in range(n_list):
         g = lists[start + j]
@@ -175,79 +177,68 @@ def _forward_tile(
         x1 = min(rect[g, 1], X0 + tw - 1)
         y0 = max(rect[g, 2], Y0)
         y1 = min(rect[g, 3], Y0 + th - 1)
-        o = float(opac[g])
-        _falloff(g, x0, x1, px, ax, o, ex, dx)
-        _falloff(g, y0, y1, py, ay, 1.0, ey, dy)
-        c0, c1, c2, c3 = (
-            float(chans[g, 0]),
-            float(chans[g, 1]),
-            float(chans[g, 2]),
-            float(chans[g, 3]),
-        )
-        c4, c5, c6, c7 = (
-            float(chans[g, 4]),
-            float(chans[g, 5]),
-            float(chans[g, 6]),
-            float(chans[g, 7]),
-        )
+        _tile_falloff(x0, x1, X0, nchk * LANES, float(px[g]), float(ax[g]), float(opac[g]), ex, dx)
+        _tile_falloff(y0, y1, Y0, th, float(py[g]), float(ay[g]), 1.0, ey, dy)
+        c0, c1, c2, c3 = chans[g, 0], chans[g, 1], chans[g, 2], chans[g, 3]
+        c4, c5, c6, c7 = chans[g, 4], chans[g, 5], chans[g, 6], chans[g, 7]
         li = lid[j] if want_obj else 0
-        hit = False
-        for y in range(y0, y1 + 1):
-            eyv = ey[y - y0]
-            row = (y - Y0) * tw - X0
-            for x in range(x0, x1 + 1):
-                p = row + x
-                tp = T[p]
-                if tp < T_MIN:  # this pixel has stopped
-                    continue
-                a = ex[x - x0] * eyv
-                if a < ALPHA_MIN:
-                    continue
-                if a > ALPHA_MAX:
-                    a = ALPHA_MAX
-                w = a * tp
-                acc[p, 0] += w * c0
-                acc[p, 1] += w * c1
-                acc[p, 2] += w * c2
-                acc[p, 3] += w * c3
-                acc[p, 4] += w * c4
-                acc[p, 5] += w * c5
-                acc[p, 6] += w * c6
-                acc[p, 7] += w * c7
-                if want_obj:
-                    accid[p, li] += w
-                tp *= 1.0 - a
-                T[p] = tp
-                lst[p] = j + 1
-                pairs += 1
-                hit = True
-                if tp < T_MIN:
-                    n_done += 1
-        if hit:
+        jj = np.int32(j + 1)
+        cnt = 0
+        done = 0
+        for ly in range(y0 - Y0, y1 - Y0 + 1):
+            eyv = ey[ly]
+            for k in range((x0 - X0) // LANES, (x1 - X0) // LANES + 1):
+                r = ly * nchk + k
+                for lx in range(LANES):
+                    tp = S[r, NCH, lx]
+                    a = ex[k * LANES + lx] * eyv
+                    ok = (a >= _AMIN) & (tp >= _TMIN)
+                    a = min(a, _AMAX) if ok else _ZERO
+                    w = a * tp
+                    S[r, 0, lx] += w * c0
+                    S[r, 1, lx] += w * c1
+                    S[r, 2, lx] += w * c2
+                    S[r, 3, lx] += w * c3
+                    S[r, 4, lx] += w * c4
+                    S[r, 5, lx] += w * c5
+                    S[r, 6, lx] += w * c6
+                    S[r, 7, lx] += w * c7
+                    accid[li, r, lx] += w
+                    tn = tp * (_ONE - a)
+                    S[r, NCH, lx] = tn
+                    lst[r, lx] = jj if ok else lst[r, lx]
+                    cnt += 1 if ok else 0
+                    done += 1 if ok & (tn < _TMIN) else 0
+        if cnt > 0:
             visible[g] = 1
-        if n_done == npix:
+        pairs += cnt
+        n_live -= done
+        if n_live == 0:
             break
-    for p in range(npix):
-        y = Y0 + p // tw
-        x = X0 + p % tw
-        color[y, x, 0] = acc[p, 0]
-        color[y, x, 1] = acc[p, 1]
-        color[y, x, 2] = acc[p, 2]
-        depth[y, x] = acc[p, 3]
-        sil[y, x] = acc[p, 4]
-        feat[y, x, 0] = acc[p, 5]
-        feat[y, x, 1] = acc[p, 6]
-        feat[y, x, 2] = acc[p, 7]
-        t_final[y, x] = T[p]
-        last[y, x] = lst[p]
-        if want_obj and lst[p] > 0:
-            best = 0
-            for k in range(1, n_ids):  # largest weight, the smallest id on ties
-                wk, wb = accid[p, k], accid[p, best]
-                if wk > wb or (wk == wb and uid[k] < uid[best]):
-                    best = k
-            obj_id[y, x] = id_of_cid[uid[best]]
-            obj_w[y, x] = accid[p, best]
+    for ly in range(th):
+        for lx in range(tw):
+            r = ly * nchk + lx // LANES
+            q = lx % LANES
+            y = Y0 + ly
+            x = X0 + lx
+            color[y, x, 0] = S[r, 0, q]
+            color[y, x, 1] = S[r, 1, q]
+            color[y, x, 2] = S[r, 2, q]
+            depth[y, x] = S[r, 3, q]
+            sil[y, x] = S[r, 4, q]
+            feat[y, x, 0] = S[r, 5, q]
+            feat[y, x, 1] = S[r, 6, q]
+            feat[y, x, 2] = S[r, 7, q]
+            t_final[y, x] = S[r, NCH, q]
+            last[y, x] = lst[r, q]
+            if want_obj and lst[r, q] > 0:
+                best = 0
+                for k in range(1, n_ids):  # largest weight, the smallest id on ties
+                    wk, wb = accid[k, r, q], accid[best, r, q]
+                    if wk > wb or (wk == wb and uid[k] < uid[best]):
+                        best = k
+                obj_id[y, x] = id_of_cid[uid[best]]
+                obj_w[y, x] = accid[best, r, q]
     return pairs
 
 
@@ -255,8 +246,9 @@ def _forward_tile(
 def forward(
     px, py, ax, ay, opac, chans, ids, want_obj, rect, offsets, lists, width, height, ts, n_threads
 ):
-    """Blend every tile. Returns color [H,W,3], depth, silhouette [H,W], feature [H,W,3], t_final [H,W], last [H,W] (number of list entries up to
-    the pixel's last contributor), obj_id [H,W], obj_w [H,W], visible [M] uint8, blended pairs."""
+    """Blend every tile. Returns color [H,W,3], depth, silhouette [H,W], feature [H,W,3],
+    t_final [H,W], last [H,W] (number of list entries up to the pixel's last contributor),
+    obj_id [H,W], obj_w [H,W], visible [M] uint8, blended pairs."""
     n_tiles = offsets.shape[0] - 1
     m = px.shape[0]
     color = np.zeros((height, width, 3), np.float32)
@@ -268,7 +260,6 @@ def forward(
     obj_id = np.full((height, width), -1, np.int64)
     obj_w = np.zeros((height, width), np.float32)
     visible = np.zeros(m, np.uint8)
-    pairs = np.zeros(n_tiles, np.int64)
     # object ids made compact (0..n_cid-1) so that a tile can map them with a small table
     if want_obj and m > 0 and ids.min() >= 0 and ids.max() < 65536:
         cid = ids
@@ -280,41 +271,45 @@ def forward(
         cid = np.zeros(max(m, 1), np.int64)
         id_of_cid = np.zeros(1, np.int64)
     n_cid = id_of_cid.shape[0]
-    perm = _tile_order(n_tiles, n_threads)
-    for k in prange(n_tiles):
-        t = perm[k]
-        pairs[t] = _forward_tile(
-            t,
-            px,
-            py,
-            ax,
-            ay,
-            opac,
-            chans,
-            cid,
-            n_cid,
-            id_of_cid,
-            want_obj,
-            rect,
-            offsets,
-            lists,
-            width,
-            height,
-            ts,
-            color,
-            depth,
-            sil,
-            feat,
-            t_final,
-            last,
-            obj_id,
-            obj_w,
-            visible,
-        )
+    nt = max(1, min(n_threads, n_tiles))
+    pairs = np.zeros(nt, np.int64)
+    # worker r takes tiles r, r + nt, ...: a busy image region is shared by all workers
+    for r in prange(nt):
+        s = 0
+        for t in range(r, n_tiles, nt):
+            s += _forward_tile(
+                t,
+                px,
+                py,
+                ax,
+                ay,
+                opac,
+                chans,
+                cid,
+                n_cid,
+                id_of_cid,
+                want_obj,
+                rect,
+                offsets,
+                lists,
+                width,
+                height,
+                ts,
+                color,
+                depth,
+                sil,
+                feat,
+                t_final,
+                last,
+                obj_id,
+                obj_w,
+                visible,
+            )
+        pairs[r] = s
     return color, depth, sil, feat, t_final, last, obj_id, obj_w, visible, pairs.sum()
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FM_BWD, error_model="numpy")
 def _backward_tile(
     t,
     px,
@@ -335,37 +330,41 @@ def _backward_tile(
     g_feat,
     t_final,
     last,
-    grad_pair,
+    grads,
 ):
+    """Back to front over tile t (layout as in the forward), adding each Gaussian's gradient sums
+    to grads [M, 13]. T is recovered by division; S channels 0..7: dL/d image, 8: T, 9: the sum
+    over later contributors of w <dL/d image, chans>."""
     ntx = (width + ts - 1) // ts
     X0 = (t % ntx) * ts
     Y0 = (t // ntx) * ts
     tw = min(ts, width - X0)
     th = min(ts, height - Y0)
-    npix = tw * th
-    T = np.empty(npix)
-    lst = np.empty(npix, np.int32)
-    G = np.empty((npix, NCH))
-    B = np.zeros(npix)  # sum over later contributors of w * <dL/dimg, chans>
+    nchk = (ts + LANES - 1) // LANES
+    S = np.zeros((th * nchk, NCH + 2, LANES), np.float32)
+    lst = np.zeros((th * nchk, LANES), np.int32)
     jmax = 0
-    for p in range(npix):
-        y = Y0 + p // tw
-        x = X0 + p % tw
-        T[p] = t_final[y, x]
-        lst[p] = last[y, x]
-        jmax = max(jmax, lst[p])
-        G[p, 0] = g_color[y, x, 0]
-        G[p, 1] = g_color[y, x, 1]
-        G[p, 2] = g_color[y, x, 2]
-        G[p, 3] = g_depth[y, x]
-        G[p, 4] = g_sil[y, x]
-        G[p, 5] = g_feat[y, x, 0]
-        G[p, 6] = g_feat[y, x, 1]
-        G[p, 7] = g_feat[y, x, 2]
-    ex = np.empty(ts)
-    ey = np.empty(ts)
-    dx = np.empty(ts)
-    dy = np.empty(ts)
+    for ly in range(th):
+        for lx in range(tw):
+            r = ly * nchk + lx // LANES
+            q = lx % LANES
+            y = Y0 + ly
+            x = X0 + lx
+            S[r, 0, q] = g_color[y, x, 0]
+            S[r, 1, q] = g_color[y, x, 1]
+            S[r, 2, q] = g_color[y, x, 2]
+            S[r, 3, q] = g_depth[y, x]
+            S[r, 4, q] = g_sil[y, x]
+            S[r, 5, q] = g_feat[y, x, 0]
+            S[r, 6, q] = g_feat[y, x, 1]
+            S[r, 7, q] = g_feat[y, x, 2]
+            S[r, NCH, q] = t_final[y, x]
+            lst[r, q] = last[y, x]
+            jmax = max(jmax, last[y, x])
+    ex = np.empty(nchk * LANES, np.float32)
+    dx = np.empty(nchk * LANES, np.float32)
+    ey = np.empty(th, np.float32)
+    dy = np.empty(th, np.float32)
     start = offsets[t]
     for j in range(jmax - 1, -1, -1):
         g = lists[start + j]
@@ -374,78 +373,66 @@ def _backward_tile(
         y0 = max(rect[g, 2], Y0)
         y1 = min(rect[g, 3], Y0 + th - 1)
         o = float(opac[g])
-        _falloff(g, x0, x1, px, ax, o, ex, dx)
-        _falloff(g, y0, y1, py, ay, 1.0, ey, dy)
+        _tile_falloff(x0, x1, X0, nchk * LANES, float(px[g]), float(ax[g]), o, ex, dx)
+        _tile_falloff(y0, y1, Y0, th, float(py[g]), float(ay[g]), 1.0, ey, dy)
+        c0, c1, c2, c3 = chans[g, 0], chans[g, 1], chans[g, 2], chans[g, 3]
+        c4, c5, c6, c7 = chans[g, 4], chans[g, 5], chans[g, 6], chans[g, 7]
+        s_ga = s_gax = s_gaxx = s_gay = s_gayy = _ZERO
+        gc0 = gc1 = gc2 = gc3 = gc5 = gc6 = gc7 = _ZERO
+        for ly in range(y0 - Y0, y1 - Y0 + 1):
+            eyv = ey[ly]
+            dyv = dy[ly]
+            r_ga = r_gax = r_gaxx = _ZERO
+            for k in range((x0 - X0) // LANES, (x1 - X0) // LANES + 1):
+                r = ly * nchk + k
+                for lx in range(LANES):
+                    a = ex[k * LANES + lx] * eyv
+                    ok = (j < lst[r, lx]) & (a >= _AMIN)
+                    free = ok & (a <= _AMAX)  # not clamped: alpha depends on the parameters
+                    a = min(a, _AMAX) if ok else _ZERO
+                    inv = _ONE / (_ONE - a)
+                    ti = S[r, NCH, lx] * inv
+                    w = a * ti
+                    h0, h1, h2, h3 = S[r, 0, lx], S[r, 1, lx], S[r, 2, lx], S[r, 3, lx]
+                    h4, h5, h6, h7 = S[r, 4, lx], S[r, 5, lx], S[r, 6, lx], S[r, 7, lx]
+                    gdotc = (
+                        h0 * c0 + h1 * c1 + h2 * c2 + h3 * c3 + h4 * c4 + h5 * c5 + h6 * c6 + h7 * c7
+                    )
+                    bp = S[r, NCH + 1, lx]
+                    ga = (gdotc * ti - bp * inv) * a if free else _ZERO  # dL/d(-q)
+                    S[r, NCH + 1, lx] = bp + gdotc * w
+                    S[r, NCH, lx] = ti
+                    gc0 += w * h0
+                    gc1 += w * h1
+                    gc2 += w * h2
+                    gc3 += w * h3
+                    gc5 += w * h5
+                    gc6 += w * h6
+                    gc7 += w * h7
+                    dxv = dx[k * LANES + lx]
+                    r_ga += ga
+                    r_gax += ga * dxv
+                    r_gaxx += ga * dxv * dxv
+            s_ga += r_ga
+            s_gax += r_gax
+            s_gaxx += r_gaxx
+            s_gay += r_ga * dyv
+            s_gayy += r_ga * dyv * dyv
         aax = float(ax[g])
         aay = float(ay[g])
-        c0, c1, c2, c3 = (
-            float(chans[g, 0]),
-            float(chans[g, 1]),
-            float(chans[g, 2]),
-            float(chans[g, 3]),
-        )
-        c4, c5, c6, c7 = (
-            float(chans[g, 4]),
-            float(chans[g, 5]),
-            float(chans[g, 6]),
-            float(chans[g, 7]),
-        )
-        gpx = gpy = gax = gay = gop = 0.0
-        gc0 = gc1 = gc2 = gc3 = gc5 = gc6 = gc7 = 0.0
-        for y in range(y0, y1 + 1):
-            eyv = ey[y - y0]
-            dyv = dy[y - y0]
-            row = (y - Y0) * tw - X0
-            for x in range(x0, x1 + 1):
-                p = row + x
-                if j >= lst[p]:
-                    continue
-                a = ex[x - x0] * eyv
-                if a < ALPHA_MIN:
-                    continue
-                clamped = a > ALPHA_MAX
-                if clamped:
-                    a = ALPHA_MAX
-                inv = 1.0 / (1.0 - a)
-                ti = T[p] * inv
-                w = a * ti
-                g0, g1, g2, g3 = G[p, 0], G[p, 1], G[p, 2], G[p, 3]
-                g4, g5, g6, g7 = G[p, 4], G[p, 5], G[p, 6], G[p, 7]
-                gdotc = (
-                    g0 * c0 + g1 * c1 + g2 * c2 + g3 * c3 + g4 * c4 + g5 * c5 + g6 * c6 + g7 * c7
-                )
-                dl_da = gdotc * ti - B[p] * inv
-                B[p] += gdotc * w
-                gc0 += w * g0
-                gc1 += w * g1
-                gc2 += w * g2
-                gc3 += w * g3
-                gc5 += w * g5
-                gc6 += w * g6
-                gc7 += w * g7
-                T[p] = ti
-                if not clamped:
-                    ga = dl_da * a  # dL/d(-q), q = ax dx² + ay dy²
-                    dxv = dx[x - x0]
-                    gop += ga / o
-                    gpx += ga * 2.0 * aax * dxv
-                    gpy += ga * 2.0 * aay * dyv
-                    gax -= ga * dxv * dxv
-                    gay -= ga * dyv * dyv
-        s = start + j
-        grad_pair[s, 0] = gpx
-        grad_pair[s, 1] = gpy
-        grad_pair[s, 2] = gax
-        grad_pair[s, 3] = gay
-        grad_pair[s, 4] = gop
-        grad_pair[s, 5] = gc0
-        grad_pair[s, 6] = gc1
-        grad_pair[s, 7] = gc2
-        grad_pair[s, 8] = gc3
-        grad_pair[s, 9] = 0.0  # the silhouette channel is the constant 1
-        grad_pair[s, 10] = gc5
-        grad_pair[s, 11] = gc6
-        grad_pair[s, 12] = gc7
+        grads[g, 0] += 2.0 * aax * s_gax
+        grads[g, 1] += 2.0 * aay * s_gay
+        grads[g, 2] -= s_gaxx
+        grads[g, 3] -= s_gayy
+        grads[g, 4] += s_ga / o
+        grads[g, 5] += gc0
+        grads[g, 6] += gc1
+        grads[g, 7] += gc2
+        grads[g, 8] += gc3
+        # grads[g, 9]: the silhouette channel is the constant 1
+        grads[g, 10] += gc5
+        grads[g, 11] += gc6
+        grads[g, 12] += gc7
 
 
 @njit(cache=True, parallel=True)
@@ -459,8 +446,6 @@ def backward(
     rect,
     offsets,
     lists,
-    gstart,
-    gpair,
     width,
     height,
     ts,
@@ -472,42 +457,41 @@ def backward(
     last,
     n_threads,
 ):
-    """Gradients [M, 13]: d/d(px, py, ax, ay, opac) then d/d chans[8], given dL/d of the images."""
+    """Gradients [M, 13]: d/d(px, py, ax, ay, opac) then d/d chans[8], given dL/d of the images.
+
+    Worker r owns tiles r, r + nt, ... and its own [M, 13] sums, added in a fixed order at the
+    end: no atomics, and the same result on every run with the same thread count."""
     n_tiles = offsets.shape[0] - 1
     m = px.shape[0]
-    # slots a tile never reaches (behind every pixel's last contributor) stay zero
-    grad_pair = np.zeros((lists.shape[0], NGRAD), np.float32)
-    perm = _tile_order(n_tiles, n_threads)
-    for k in prange(n_tiles):
-        t = perm[k]
-        _backward_tile(
-            t,
-            px,
-            py,
-            ax,
-            ay,
-            opac,
-            chans,
-            rect,
-            offsets,
-            lists,
-            width,
-            height,
-            ts,
-            g_color,
-            g_depth,
-            g_sil,
-            g_feat,
-            t_final,
-            last,
-            grad_pair,
-        )
-    grads = np.zeros((m, NGRAD), np.float32)
-    for g in prange(m):
-        for k in range(gstart[g], gstart[g + 1]):
-            s = gpair[k]
-            for c in range(NGRAD):
-                grads[g, c] += grad_pair[s, c]
+    nt = max(1, min(n_threads, n_tiles))
+    part = np.zeros((nt, m, NGRAD), np.float32)
+    for r in prange(nt):
+        for t in range(r, n_tiles, nt):
+            _backward_tile(
+                t,
+                px,
+                py,
+                ax,
+                ay,
+                opac,
+                chans,
+                rect,
+                offsets,
+                lists,
+                width,
+                height,
+                ts,
+                g_color,
+                g_depth,
+                g_sil,
+                g_feat,
+                t_final,
+                last,
+                part[r],
+            )
+    grads = part[0].copy()
+    for r in range(1, nt):
+        grads += part[r]
     return grads
 
 

@@ -123,7 +123,7 @@ class _Rasterize(torch.autograd.Function):
         gpx, gpy, gax, gay, gop, grect, chans, gids = K.gather(
             order, a_pc, px, py, ax, ay, opac, rect, a_col, a_feat, ids.numpy()
         )
-        offsets, lists, gstart, gpair = K.bin_gaussians(grect, W, H, ts)
+        offsets, lists = K.bin_gaussians(grect, W, H, ts)
         color, depth, sil, feat, t_final, last, obj_id, obj_w, vis, pairs = _locked(
             K.forward,
             gpx,
@@ -155,8 +155,6 @@ class _Rasterize(torch.autograd.Function):
             grect,
             offsets,
             lists,
-            gstart,
-            gpair,
             t_final,
             last,
         )
@@ -191,8 +189,6 @@ class _Rasterize(torch.autograd.Function):
             grect,
             offsets,
             lists,
-            gstart,
-            gpair,
             t_final,
             last,
         ) = ctx.saved
@@ -215,8 +211,6 @@ class _Rasterize(torch.autograd.Function):
             grect,
             offsets,
             lists,
-            gstart,
-            gpair,
             W,
             H,
             ts,
