@@ -227,6 +227,8 @@ def test_a_run_selects_and_uses_the_thirdparty_detector(tmp_path):
     data = tmp_path / "data"
     _write_red_square_replica(data)
     out = tmp_path / "map"
+    env = env_with_paths(site, THIRDPARTY)
+    env["GSG_EXAMPLE_FRAME_LOG"] = str(tmp_path / "frames.log")
     proc = subprocess.run(
         [
             sys.executable,
@@ -255,7 +257,7 @@ def test_a_run_selects_and_uses_the_thirdparty_detector(tmp_path):
         ],
         capture_output=True,
         text=True,
-        env=env_with_paths(site, THIRDPARTY),
+        env=env,
         timeout=600,
     )
     assert proc.returncode == 0, proc.stderr
@@ -264,3 +266,7 @@ def test_a_run_selects_and_uses_the_thirdparty_detector(tmp_path):
     assert objects[0]["n_obs"] == 3 and objects[0]["n_gaussians"] > 0
     written = (out / "config.yaml").read_text()
     assert "example_red" in written and "min_area: 50" in written
+    # the plugin's run-phase hook saw every mapped frame, with the map growing to one object
+    lines = [ln.split() for ln in (tmp_path / "frames.log").read_text().splitlines()]
+    assert [int(ln[0]) for ln in lines] == [0, 1, 2]
+    assert int(lines[-1][1]) > 0 and int(lines[-1][2]) == 1

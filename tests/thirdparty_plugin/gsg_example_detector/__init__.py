@@ -1,11 +1,13 @@
 """A tiny third-party detector plugin: every connected region of strongly red pixels is a 'red thing'.
 
 It registers exactly like gsg's built-in plugins: a ``gsg`` entry point pointing at this module,
-whose ``gsg_register_detectors`` hook returns a PluginSpec.
+whose ``gsg_register_detectors`` hook returns a PluginSpec. It also shows a run-phase hook:
+``gsg_frame_done`` appends one line per mapped frame to the file named by $GSG_EXAMPLE_FRAME_LOG.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import cv2
@@ -60,3 +62,11 @@ def gsg_register_detectors():
             "example third-party detector: connected regions of red pixels",
         )
     ]
+
+
+@hookimpl
+def gsg_frame_done(frame_index: int, n_gaussians: int, n_objects: int) -> None:
+    path = os.environ.get("GSG_EXAMPLE_FRAME_LOG")
+    if path:
+        with open(path, "a", encoding="utf-8") as f:
+            f.write(f"{frame_index} {n_gaussians} {n_objects}\n")
