@@ -61,3 +61,14 @@ def test_plugins_json_is_one_object_on_stdout():
     )
     data = json.loads(out.stdout)
     assert set(data) == {"plugins", "broken"}
+
+
+def test_verbosity_flags_work_before_and_after_the_subcommand():
+    from gsg_core.cli.main import build_parser
+
+    p = build_parser()
+    assert p.parse_args(["-q", "plugins"]).quiet is True
+    assert p.parse_args(["plugins", "-q"]).quiet is True
+    assert p.parse_args(["plugins", "-v"]).verbose is True
+    args = p.parse_args(["plugins"])
+    assert args.quiet is False and args.verbose is False

@@ -46,6 +46,14 @@ def _commands() -> dict[str, object]:
     return mods
 
 
+def _add_verbosity(p: argparse.ArgumentParser, default: object) -> None:
+    verb = p.add_mutually_exclusive_group()
+    verb.add_argument("-q", "--quiet", action="store_true", default=default,
+                      help="only warnings and errors")  # fmt: skip
+    verb.add_argument("-v", "--verbose", action="store_true", default=default,
+                      help="debug logs, full tracebacks")  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gsg",
@@ -53,9 +61,10 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Example: gsg run --out maps/demo   (maps the built-in synthetic scene)",
     )
     parser.add_argument("--version", action="version", version=f"gsg {__version__}")
-    verb = parser.add_mutually_exclusive_group()
-    verb.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
-    verb.add_argument("-v", "--verbose", action="store_true", help="debug logs, full tracebacks")
+    _add_verbosity(parser, default=False)
+    # -q/-v are accepted after the subcommand too (`gsg run -q`); SUPPRESS keeps the top-level value
+    common = argparse.ArgumentParser(add_help=False)
+    _add_verbosity(common, default=argparse.SUPPRESS)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     groups: dict[str, argparse._SubParsersAction] = {}
     commands = _commands()
@@ -64,7 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
         group = next((g for g in GROUPS if name.startswith(g + "_")), None)
         if group is not None:
             if group not in groups:
-                gp = sub.add_parser(group, help=GROUPS[group], description=GROUPS[group])
+                gp = sub.add_parser(
+                    group, help=GROUPS[group], description=GROUPS[group], parents=[common]
+                )
                 groups[group] = gp.add_subparsers(
                     dest="subcommand", metavar="SUBCOMMAND", required=True
                 )
@@ -76,6 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
             help=mod.HELP,
             description=getattr(mod, "DESCRIPTION", mod.HELP),
             formatter_class=argparse.RawDescriptionHelpFormatter,
+            parents=[common],
         )
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
