@@ -63,3 +63,17 @@ def test_loss_is_differentiable() -> None:
     t = mapping_loss(c, d, None, torch.rand(8, 8, 3), torch.rand(8, 8) + 0.5, None)
     t.total.backward()
     assert c.grad is not None and d.grad is not None and float(c.grad.abs().sum()) > 0
+
+
+def test_fast_ssim_equals_the_metric_and_its_gradient() -> None:
+    from gsg_core.losses import fast_ssim
+
+    g = torch.Generator().manual_seed(3)
+    a = torch.rand(23, 31, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    b = torch.rand(23, 31, 3, generator=g, dtype=torch.float64)
+    s1, s2 = ssim(a, b), fast_ssim(a, b)
+    assert math.isclose(float(s1), float(s2), rel_tol=1e-10)
+    (g1,), (g2,) = torch.autograd.grad(s1, a), torch.autograd.grad(s2, a)
+    assert torch.allclose(g1, g2, rtol=1e-8, atol=1e-12)
+    d = torch.rand(9, 7, generator=g, dtype=torch.float64)
+    assert math.isclose(float(fast_ssim(d, d * 0.5)), float(ssim(d, d * 0.5)), rel_tol=1e-10)
