@@ -7,7 +7,8 @@ Pure functions. New-pixel mask (SplaTAM's rule, as in DynamicGSG):
 with S the rendered silhouette, D_rend the rendered depth (sum w_i z_i, not normalised, per the
 render contract), D_obs the observed depth, valid = D_obs > 0, tau_S = 0.5, k = 50, and median_err
 the median of |D_obs - D_rend| over valid pixels with S >= tau_S (where the map already explains
-the view; when there are none, only the silhouette test applies).
+the view; when there are none, only the silhouette test applies). Optionally (gsg, off in the
+paper) also pixels whose rendered colour is off by more than a threshold (mean absolute error).
 
 Seeding: one Gaussian per new pixel on a grid of every ``subsample``-th pixel in x and y (offset
 chosen per frame so that successive frames fill different pixels): centre = the pixel centre
@@ -50,8 +51,15 @@ def new_pixel_mask(
     depth_obs: torch.Tensor,
     sil_threshold: float = 0.5,
     depth_error_factor: float = 50.0,
+    color_rend: torch.Tensor | None = None,
+    color_obs: torch.Tensor | None = None,
+    color_error_threshold: float = 0.0,
 ) -> torch.Tensor:
-    """[H,W] bool mask of pixels that get new Gaussians (rule in the module docstring)."""
+    """[H,W] bool mask of pixels that get new Gaussians (rule in the module docstring).
+
+    With ``color_error_threshold`` > 0 and both colour images given ([H,W,3] in [0,1]), pixels
+    whose mean absolute colour error exceeds it are added too (gsg's extension: detail the map
+    blurs, e.g. a surface first seen from far away and now seen close up)."""
     if not (silhouette.shape == depth_rend.shape == depth_obs.shape):
         raise ShapeError(f"new_pixel_mask: shapes differ {list(silhouette.shape)}, "
                          f"{list(depth_rend.shape)}, {list(depth_obs.shape)}")  # fmt: skip
@@ -61,6 +69,11 @@ def new_pixel_mask(
     if math.isfinite(med):
         err = (depth_obs - depth_rend).abs()
         mask = mask | ((depth_obs < depth_rend) & (err > depth_error_factor * med))
+    if color_error_threshold > 0 and color_rend is not None and color_obs is not None:
+        if color_rend.shape != color_obs.shape or color_rend.shape[:2] != depth_obs.shape:
+            raise ShapeError(f"new_pixel_mask: colour shapes {list(color_rend.shape)}, "
+                             f"{list(color_obs.shape)} do not match depth {list(depth_obs.shape)}")  # fmt: skip
+        mask = mask | ((color_rend - color_obs).abs().mean(-1) > color_error_threshold)
     return mask & valid
 
 

@@ -72,12 +72,19 @@ class MappingConfig:
     """n: every n-th mapped frame becomes a keyframe."""
     n_keyframes: int = 4
     """m: keyframes optimised together with the current frame (by overlap and recency)."""
-    iterations: int = 12
-    """Optimisation steps per frame (each renders one view forward and backward)."""
+    iterations: int = 8
+    """Optimisation steps per frame (each renders one view forward and backward); 12 gives
+    +0.5 dB on the first 16 frames at 1.35x the time per frame."""
     iterations_first: int = 40
     """Optimisation steps for the first frame of an empty map."""
     current_frame_every: int = 2
     """Every this-th step optimises the current frame; the others cycle the chosen keyframes."""
+    final_iterations: int = 100
+    """Steps of a final refinement pass at the end of a run over the whole map, cycling every
+    keyframe (gsg, SplaTAM-style; 0 = none)."""
+    color_error_threshold: float = 0.0
+    """Densify also where the map's rendered colour is off by more than this mean absolute error
+    (colour in [0, 1]; gsg, not in the paper; 0 = only the paper's silhouette/depth rule)."""
     lr_means: float = 5e-4
     """Adam learning rate of the Gaussian centres (metres)."""
     lr_log_radii: float = 1e-3
@@ -89,10 +96,13 @@ class MappingConfig:
     over the 80-frame built-in sequence)."""
     lr_features: float = 1e-2
     """Adam learning rate of the instance features."""
-    subsample: int = 2
-    """One new Gaussian per this x this pixel block of new pixels (1 = every new pixel)."""
-    init_opacity: float = 0.5
-    """Opacity of a new Gaussian."""
+    subsample: int = 1
+    """One new Gaussian per this x this pixel block of new pixels (1 = every new pixel; 2 is
+    about 1.4x faster per frame with a quarter of the Gaussians, but 3.6 dB blurrier)."""
+    init_opacity: float = 0.9
+    """Opacity of a new Gaussian (the paper's 0.5 leaves a new surface half transparent, so its
+    rendered depth sum w_i z_i starts far too short: depth L1 4.2 cm vs 2.7 cm at 0.9 on the
+    first 16 frames)."""
     radius_scale: float = 1.0
     """New radius = this x subsample x depth / focal length."""
     prune_opacity: float = 0.005
@@ -123,7 +133,7 @@ class MappingConfig:
         if self.holdout_every == 1 or self.holdout_every < 0:
             raise ConfigError(f"mapping.holdout_every must be 0 or >= 2, got {self.holdout_every}")
         for name in ("iterations", "iterations_first", "n_keyframes", "max_frames",
-                     "checkpoint_every"):  # fmt: skip
+                     "checkpoint_every", "final_iterations"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ConfigError(f"mapping.{name} must be >= 0, got {getattr(self, name)}")
 
@@ -281,11 +291,18 @@ def frustum_subset(means: torch.Tensor, views: list[View], margin: float) -> tor
 
 
 def optimise(
-    gaussians: Gaussians, views: list[View], renderer: Any, cfg: MappingConfig, iterations: int
+    gaussians: Gaussians,
+    views: list[View],
+    renderer: Any,
+    cfg: MappingConfig,
+    iterations: int,
+    *,
+    cycle_all: bool = False,
 ) -> tuple[Gaussians, LossTerms | None]:
     """Adam on every float parameter of ``gaussians`` against ``views`` (views[0] = the current
-    frame, every ``current_frame_every``-th step; the others cycle views[1:]). Returns the
-    optimised Gaussians (detached) and the last step's loss terms."""
+    frame, every ``current_frame_every``-th step; the others cycle views[1:]; with ``cycle_all``
+    every step takes the next view in turn). Returns the optimised Gaussians (detached) and the
+    last step's loss terms."""
     if iterations <= 0 or len(gaussians) == 0 or not views:
         return gaussians, None
     params = {n: getattr(gaussians, n).detach().clone().requires_grad_(True) for n in PARAM_NAMES}
@@ -296,7 +313,9 @@ def optimise(
     terms = None
     k = 0
     for step in range(iterations):
-        if step % cfg.current_frame_every == 0 or len(views) == 1:
+        if cycle_all:
+            v = views[step % len(views)]
+        elif step % cfg.current_frame_every == 0 or len(views) == 1:
             v = views[0]
         else:
             v = views[1 + k % (len(views) - 1)]
@@ -362,7 +381,8 @@ class Mapper:
         pixel_ids = paint_object_ids([d.mask for d in dets], det_ids, hw)
         # 4. densification
         new = new_pixel_mask(rend["silhouette"], rend["depth"], depth, cfg.silhouette_threshold,
-                             cfg.depth_error_factor)  # fmt: skip
+                             cfg.depth_error_factor, rend["color"], rgb,
+                             cfg.color_error_threshold)  # fmt: skip
         grid = subsample_grid(hw, cfg.subsample, frame_offset(frame.index, cfg.subsample, cfg.seed))
         seeded = seed_gaussians(rgb, depth, new & grid, torch.from_numpy(pixel_ids), cam, pose_t,
                                 opacity=cfg.init_opacity, radius_scale=cfg.radius_scale,
@@ -403,18 +423,42 @@ class Mapper:
         rep.seconds = time.perf_counter() - t0
         return rep
 
+    def refine(self, iterations: int | None = None) -> LossTerms | None:
+        """Final refinement: ``iterations`` (default ``final_iterations``) Adam steps on every
+        Gaussian (but the first ``n_frozen``) cycling all keyframes, then pruning. Returns the
+        last step's loss terms (None when nothing ran)."""
+        cfg, st = self.cfg, self.state
+        n = cfg.final_iterations if iterations is None else iterations
+        if n <= 0 or not st.keyframes or len(st.gaussians) <= self.n_frozen:
+            return None
+        views = [View.from_keyframe(k) for k in st.keyframes]
+        idx = torch.arange(self.n_frozen, len(st.gaussians))
+        sub, terms = optimise(st.gaussians.select(idx), views, self.renderer, cfg, n,
+                              cycle_all=True)  # fmt: skip
+        if terms is None:
+            return None
+        self._write_back(idx, sub)
+        keep = prune_mask(st.gaussians, cfg.prune_opacity, cfg.prune_max_radius)
+        keep[: self.n_frozen] = True
+        if not bool(keep.all()):
+            st.gaussians = st.gaussians.select(keep)
+        return terms
+
     def _render_plain(self, cam: Camera, pose: torch.Tensor) -> dict[str, Any]:
         """object_id [H,W] int64 numpy, silhouette and depth [H,W] tensors of the current map."""
         g = self.state.gaussians
         if len(g) == 0:
             z = torch.zeros(cam.height, cam.width)
             return {"object_id": np.full((cam.height, cam.width), -1, np.int64), "silhouette": z,
-                    "depth": z.clone()}  # fmt: skip
+                    "depth": z.clone(), "color": None}  # fmt: skip
+        outputs = {"object_id", "silhouette", "depth"}
+        if self.cfg.color_error_threshold > 0:
+            outputs.add("color")
         with torch.no_grad():
-            out = self.renderer.render(g, cam, pose,
-                                       outputs=frozenset({"object_id", "silhouette", "depth"}))  # fmt: skip
+            out = self.renderer.render(g, cam, pose, outputs=frozenset(outputs))
         return {"object_id": out.object_id.cpu().numpy(), "silhouette": out.silhouette.detach(),
-                "depth": out.depth.detach()}  # fmt: skip
+                "depth": out.depth.detach(),
+                "color": None if out.color is None else out.color.detach()}  # fmt: skip
 
     def _write_back(self, idx: torch.Tensor, sub: Gaussians) -> None:
         g = self.state.gaussians
@@ -451,6 +495,8 @@ class RunResult:
     """Map size after each mapped frame of this run."""
     resumed_from: int = 0
     """frames_seen of the map this run resumed from (0 for a fresh run)."""
+    refine_seconds: float = 0.0
+    """Wall time of the final refinement pass (``final_iterations``), not in seconds_per_frame."""
 
 
 def peak_rss_mb() -> float:
@@ -544,6 +590,7 @@ def run_mapping(
         log.info("resuming from %s: %d frames seen, %d Gaussians, %d objects", resume,
                  state.frames_seen, len(state.gaussians), len(state.objects))  # fmt: skip
     resumed_from = state.frames_seen
+    resumed_mapped = state.frames_mapped
     mapper = Mapper(cfg, comps.renderer, state)
     poses = PoseProvider(config.tracking, comps.renderer)
     plain_cfg = config_to_dict(config)
@@ -594,6 +641,12 @@ def run_mapping(
             save(None)
     if state.frames_mapped == 0:
         raise SourceError(f"the source ({config.source.type}) gave no frames to map")
+    t_refine = time.perf_counter()
+    if cfg.final_iterations and state.frames_mapped > resumed_mapped:
+        mapper.refine()
+    refine_seconds = time.perf_counter() - t_refine
+    log.info("final refinement: %d steps over %d keyframes in %.1f s", cfg.final_iterations,
+             len(state.keyframes), refine_seconds)  # fmt: skip
     graph, note = build_graph_dict(state, comps.llm, config.graph)
     save(graph)  # with config.yaml, as gsg_core.config.write_resolved writes it
     by_label: dict[str, int] = {}
@@ -606,7 +659,7 @@ def run_mapping(
         objects_by_label=dict(sorted(by_label.items())), seconds_per_frame=mean_s,
         seconds_total=time.perf_counter() - t_start, peak_rss_mb=peak_rss_mb(),
         graph_built=graph is not None, graph_note=note, gaussian_counts=counts,
-        resumed_from=resumed_from,
+        resumed_from=resumed_from, refine_seconds=refine_seconds,
     )  # fmt: skip
 
 
@@ -638,5 +691,5 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "objects_by_label": res.objects_by_label, "seconds_per_frame": res.seconds_per_frame,
         "seconds_total": res.seconds_total, "peak_rss_mb": res.peak_rss_mb,
         "scene_graph": res.graph_built, "scene_graph_note": res.graph_note,
-        "resumed_from_frame": res.resumed_from,
+        "resumed_from_frame": res.resumed_from, "refine_seconds": res.refine_seconds,
     }  # fmt: skip

@@ -85,3 +85,17 @@ def test_codebook_ids() -> None:
     assert PALETTE.shape == (200, 3)
     assert len(np.unique(PALETTE, axis=0)) == 200
     np.testing.assert_allclose(PALETTE[1] * 255, [174, 199, 232], atol=1e-4)  # ScanNet "wall"
+
+
+def test_colour_error_adds_pixels_where_the_map_is_wrong() -> None:
+    sil = torch.ones(2, 3)
+    d = torch.full((2, 3), 2.0)
+    d[1, 2] = 0.0  # invalid depth: never new
+    obs = torch.zeros(2, 3, 3)
+    rend = torch.zeros(2, 3, 3)
+    rend[0, 0] = torch.tensor([0.3, 0.0, 0.0])  # mean abs error 0.1: not above 0.1
+    rend[0, 1] = torch.tensor([0.3, 0.3, 0.0])  # 0.2
+    rend[1, 2] = torch.tensor([1.0, 1.0, 1.0])  # 1.0 but invalid depth
+    m = new_pixel_mask(sil, d, d, 0.5, 50.0, rend, obs, 0.1)
+    assert torch.equal(m, torch.tensor([[False, True, False], [False, False, False]]))
+    assert not new_pixel_mask(sil, d, d, 0.5, 50.0, rend, obs, 0.0).any()  # off by default

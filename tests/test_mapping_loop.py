@@ -99,7 +99,7 @@ def test_none_detector_maps_background_only(renderer) -> None:
 
 def test_pruning_removes_transparent_and_huge(renderer) -> None:
     f = ms.frames(1, W, H)[0]
-    m = Mapper(small_cfg(iterations_first=0, prune_opacity=0.6), renderer)
+    m = Mapper(small_cfg(iterations_first=0, init_opacity=0.5, prune_opacity=0.6), renderer)
     rep = m.map_frame(f, [], f.pose)
     assert rep.n_added > 0 and rep.n_pruned == rep.n_added and len(m.state.gaussians) == 0
     m = Mapper(small_cfg(iterations_first=0, prune_max_radius=1e-4), renderer)
@@ -114,6 +114,22 @@ def test_duplicate_detection_without_new_geometry_is_dropped(renderer) -> None:
     m.map_frame(f, det(f), f.pose)
     rep = m.map_frame(f, det(f), f.pose)  # same view again: no association, no new pixels
     assert rep.n_matched == 0 and rep.n_new_objects == 0 and len(m.state.objects) == 2
+
+
+def test_final_refinement_lowers_the_keyframe_loss(renderer) -> None:
+    frames = ms.frames(3, W, H)
+    m = Mapper(small_cfg(iterations=2, iterations_first=4, final_iterations=20), renderer)
+    det = ms.OracleDetector()
+    for f in frames:
+        m.map_frame(f, det(f), f.pose)
+    m.n_frozen = 10
+    before = m.state.gaussians
+    frozen = before.means[:10].clone()
+    first = m.refine(1)
+    last = m.refine()
+    assert first is not None and last is not None and float(last.total) < float(first.total)
+    assert torch.equal(m.state.gaussians.means[:10], frozen)  # frozen Gaussians stay put
+    assert Mapper(small_cfg(), renderer).refine(5) is None  # empty map: nothing to do
 
 
 def test_holdout_rule() -> None:
