@@ -317,6 +317,8 @@ class Disappearance:
     feature: np.ndarray
     frame: int
     timestamp: float
+    size: np.ndarray | None = None
+    """Extent [3] of the object's box (bbox_max - bbox_min), for telling same-looking objects apart."""
 
 
 @dataclass
@@ -329,6 +331,18 @@ class Appearance:
     feature: np.ndarray
     frame: int
     timestamp: float
+    size: np.ndarray | None = None
+    """Extent [3] of the object's box (bbox_max - bbox_min)."""
+
+
+def size_difference(a: np.ndarray | None, b: np.ndarray | None) -> float:
+    """Mean |log ratio| of two box extents [3], each sorted (orientation-free); 0 when either is
+    unknown. 0 = same size, log(2) = twice as large in every dimension."""
+    if a is None or b is None:
+        return 0.0
+    sa = np.sort(np.maximum(np.asarray(a, dtype=np.float64).reshape(3), 1e-3))
+    sb = np.sort(np.maximum(np.asarray(b, dtype=np.float64).reshape(3), 1e-3))
+    return float(np.mean(np.abs(np.log(sa / sb))))
 
 
 def _cos(a: np.ndarray, b: np.ndarray) -> float:
@@ -343,9 +357,10 @@ def merge_moves(
 ) -> tuple[list[tuple[Disappearance, Appearance]], list[Disappearance], list[Appearance]]:
     """Pair disappearances with appearances of the same label and feature cosine >= threshold.
 
-    Greedy by highest cosine, ties broken by the shorter distance between the centres (the nearest
-    same-looking object is the likeliest to be the one that was moved). Each side is used once.
-    Returns (pairs, unpaired disappearances, unpaired appearances).
+    Greedy by highest cosine (to 3 decimals), ties broken by the more similar box size
+    (:func:`size_difference`: a moved object keeps its size, while label-only features make all
+    objects of one label identical), then by the shorter distance between the centres. Each side
+    is used once. Returns (pairs, unpaired disappearances, unpaired appearances).
     """
     cands = []
     for i, g in enumerate(gone):
@@ -355,10 +370,10 @@ def merge_moves(
             s = _cos(g.feature, a.feature)
             if s >= min_similarity:
                 dist = float(np.linalg.norm(np.asarray(g.center) - np.asarray(a.center)))
-                cands.append((-s, dist, i, j))
+                cands.append((-round(s, 3), size_difference(g.size, a.size), dist, i, j))
     cands.sort()
     used_g, used_a, pairs = set(), set(), []
-    for _, _, i, j in cands:
+    for *_, i, j in cands:
         if i in used_g or j in used_a:
             continue
         used_g.add(i)
@@ -562,9 +577,11 @@ class ChangeDetector:
             if oid not in state.objects:
                 continue
             o = state.objects[oid]
-            center, _, _, _ = object_extents(state.gaussians, oid)
+            center, lo, hi, _ = object_extents(state.gaussians, oid)
             gone.append(
-                Disappearance(oid, o.label, center, o.feature.copy(), frame_index, timestamp)
+                Disappearance(
+                    oid, o.label, center, o.feature.copy(), frame_index, timestamp, hi - lo
+                )
             )
             self.log.forget(oid)
         ids_t = torch.tensor(ids, dtype=state.gaussians.object_ids.dtype)

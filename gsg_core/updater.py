@@ -254,9 +254,9 @@ def run_update(
         if oid not in state.objects:
             continue
         o = state.objects[oid]
-        center, _, _, cnt = object_extents(state.gaussians, oid)
+        center, lo, hi, cnt = object_extents(state.gaussians, oid)
         if o.n_obs >= ucfg.min_appeared_observations and cnt >= ucfg.min_object_gaussians:
-            new.append(Appearance(oid, o.label, center, o.feature.copy(), fi, ts))
+            new.append(Appearance(oid, o.label, center, o.feature.copy(), fi, ts, hi - lo))
     events = finalize_events(gone, new, state.gaussians, state.objects, ucfg)
 
     # scene graph: classify the new objects, then add them (moved ones come back under their id)

@@ -24,6 +24,7 @@ from gsg_core.changes import (
     merge_moves,
     object_verdict,
     read_events,
+    size_difference,
     write_events,
 )
 from gsg_core.gaussians import Gaussians, MapObject, ObjectTable
@@ -227,6 +228,25 @@ def test_merge_moves_pairs_same_label_and_similar_feature():
     assert [(p[0].object_id, p[1].object_id) for p in pairs] == [(1, 8)]  # nearer of 8 and 7
     assert [d.object_id for d in lone_g] == [2]
     assert sorted(a.object_id for a in lone_a) == [7, 9]
+
+
+def test_merge_moves_identical_features_prefers_the_same_size():
+    f = np.array([1.0, 0.0])  # label-only features: every box looks the same
+    big, small = np.array([0.4, 0.3, 0.3]), np.array([0.1, 0.1, 0.08])
+    gone = [
+        Disappearance(1, "box", np.zeros(3), f, 3, 0.3, size=big),
+        Disappearance(2, "box", np.array([0.2, 0, 0]), f, 4, 0.4, size=small),
+    ]
+    new = [  # the small box landed next to where the big one was, the big one far away
+        Appearance(8, "box", np.array([0.1, 0, 0]), f, 5, 0.5, size=small[[2, 0, 1]]),
+        Appearance(7, "box", np.array([3.0, 0, 0]), f, 6, 0.6, size=big * 0.9),
+    ]
+    pairs, lone_g, lone_a = merge_moves(gone, new, 0.9)
+    assert sorted((p[0].object_id, p[1].object_id) for p in pairs) == [(1, 7), (2, 8)]
+    assert lone_g == [] and lone_a == []
+    assert size_difference(big, big[::-1]) == 0.0
+    assert abs(size_difference(big, 2 * big) - np.log(2)) < 1e-12
+    assert size_difference(None, big) == 0.0
 
 
 def test_finalize_events_keeps_the_old_id_and_writes_jsonl(tmp_path):

@@ -38,8 +38,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=3,
         help="move one asset with its contents in every k-th scene (0 = never)",
     )
-    p.add_argument("--no-pose-noise", action="store_true",
-                   help="second visit with true poses (isolates change detection from tracking)")
+    p.add_argument(
+        "--no-pose-noise",
+        action="store_true",
+        help="second visit with true poses (isolates change detection from tracking)",
+    )
     p.add_argument("--out", metavar="DIR", help="keep the maps here (default: a temporary folder)")
     p.add_argument(
         "--set",
@@ -70,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
         relocate=args.relocate,
         appear=args.appear,
         move_assets_every=args.move_assets_every,
+        pose_noise=not args.no_pose_noise,
         workdir=args.out,
         extra=args.overrides,
     )
