@@ -25,7 +25,7 @@ Per frame, with the pose refined and the map rendered at it:
    Depth decides first because it is what separates "background at another depth" from "the same
    object under other lighting"; SSIM decides where depth cannot (a replacement of similar shape).
 3. **Evidence over frames** (:class:`EvidenceLog`): an object is deleted when ``evidence_frames``
-   (default 3) frames voted *changed* since its last *present* vote. One bad frame (motion blur, a
+   (default 2) frames voted *changed* since its last *present* vote. One bad frame (motion blur, a
    tracking glitch) therefore deletes nothing, and a single *present* vote resets the count.
 4. **Local update** (:func:`delete_objects`): the object's Gaussians and its table entry go; the
    graph node goes (see :mod:`gsg_core.scene_graph`); the mapping step that follows re-associates
@@ -85,8 +85,9 @@ class UpdateConfig:
     """Changed when more than this fraction of pixels shows the background behind the object."""
     front_fraction: float = 0.5
     """No verdict when more than this fraction of pixels sees something in front of the object."""
-    evidence_frames: int = 3
-    """Delete an object after this many frames voted 'changed' since its last 'present' vote."""
+    evidence_frames: int = 2
+    """Delete an object after this many frames voted 'changed' since its last 'present' vote (2:
+    small objects are judged in only 2-5 frames of a short visit; see docs/dynamic.md)."""
     min_object_gaussians: int = 20
     """Objects with fewer Gaussians are not judged (too small to compare reliably)."""
     moved_feature_similarity: float = 0.9
