@@ -396,7 +396,14 @@ def _backward_tile(
                     h0, h1, h2, h3 = S[r, 0, lx], S[r, 1, lx], S[r, 2, lx], S[r, 3, lx]
                     h4, h5, h6, h7 = S[r, 4, lx], S[r, 5, lx], S[r, 6, lx], S[r, 7, lx]
                     gdotc = (
-                        h0 * c0 + h1 * c1 + h2 * c2 + h3 * c3 + h4 * c4 + h5 * c5 + h6 * c6 + h7 * c7
+                        h0 * c0
+                        + h1 * c1
+                        + h2 * c2
+                        + h3 * c3
+                        + h4 * c4
+                        + h5 * c5
+                        + h6 * c6
+                        + h7 * c7
                     )
                     bp = S[r, NCH + 1, lx]
                     ga = (gdotc * ti - bp * inv) * a if free else _ZERO  # dL/d(-q)

@@ -9,17 +9,16 @@ without it ``available()`` says so and ``renderer.type: auto`` falls
 back to ``torch_reference``.
 
 Split of work (semantics: ``gsg_core.rendering``):
-- torch (autograd): world -> camera with the inverse pose, projection, s = r f / z, sigmoid,
-  culling (behind the near plane, opacity below 1/255, cut-off box outside the image), the stable
-  depth sort and the gather of the survivors. Gradients of the pose and of every parameter come
-  from autograd through these ops.
-- numba (``_cpu_kernels``), wrapped in one ``torch.autograd.Function`` on the 2D parameters
-  (centre, 1/(2s²), opacity, the 8 blended channels): binning into 16x16 tiles, the forward blend
-  (saves each pixel's final transmittance and last contributor), the analytic backward (back to
-  front, recovering T by division, per (tile, Gaussian) partial sums reduced per Gaussian: no
-  atomics, deterministic). Both passes run in parallel over tiles.
-- object ids: per tile the sorted unique ids of its Gaussians; each pixel accumulates the weight of
-  each of those ids, the argmax is taken at the end of the tile (only when requested).
+- torch (autograd): world -> camera with the inverse pose only, so the pose gradient is autograd's.
+- numba (``_cpu_kernels``), wrapped in one ``torch.autograd.Function`` on camera-space Gaussians:
+  projection, s = r f / z, sigmoid and culling; the stable depth sort (numpy); binning into tiles;
+  the forward blend (saves each pixel's final transmittance and last contributor); the analytic
+  backward (back to front, recovering T by division; each worker sums its tiles' gradients per
+  Gaussian, the workers' sums are added in a fixed order: no atomics, deterministic for a given
+  thread count); the chain rule back through projection and sigmoid. The pixel loops are float32
+  and vectorised (16-pixel chunks of tile rows, branch-free alpha masks).
+- object ids: per tile the ids of its Gaussians mapped to 0..k-1; each pixel accumulates the
+  weight of each, the argmax is taken at the end of the tile (only when requested).
 """
 
 from __future__ import annotations
@@ -69,7 +68,8 @@ def available() -> Availability:
 
 
 _LOCK = threading.Lock()
-"""Serialises kernel calls: numba's workqueue threading layer must not be entered concurrently."""
+"""Serialises kernel calls: numba's workqueue threading layer must not be entered concurrently.
+(numba's parallel chunk-size setting is left at its default: smaller chunks measured 2x slower.)"""
 
 
 def _numba():
@@ -91,13 +91,6 @@ def _kernels():
     return _cpu_kernels
 
 
-def _locked(fn, *args):
-    """Run a parallel kernel, one at a time per process, telling it the thread count (numba's
-    parallel chunk-size setting is left at its default: smaller chunks measured 2x slower)."""
-    with _LOCK:
-        return fn(*args, _numba().get_num_threads())
-
-
 class _Rasterize(torch.autograd.Function):
     """Camera-space Gaussians -> images; backward analytic, through projection and sigmoid.
 
@@ -115,32 +108,34 @@ class _Rasterize(torch.autograd.Function):
         a_pc, a_lr, a_lo, a_col, a_feat = (
             t.detach().contiguous().numpy() for t in (pc, log_r, logit, colors, features)
         )
-        px, py, ax, ay, opac, rect, in_frustum = K.project(
-            a_pc, a_lr, a_lo, cam.fx, cam.fy, cam.cx, cam.cy, W, H
-        )
-        live = np.flatnonzero(rect[:, 0] <= rect[:, 1])
-        order = live[np.argsort(a_pc[live, 2], kind="stable")]  # front to back, ties by index
-        gpx, gpy, gax, gay, gop, grect, chans, gids = K.gather(
-            order, a_pc, px, py, ax, ay, opac, rect, a_col, a_feat, ids.numpy()
-        )
-        offsets, lists = K.bin_gaussians(grect, W, H, ts)
-        color, depth, sil, feat, t_final, last, obj_id, obj_w, vis, pairs = _locked(
-            K.forward,
-            gpx,
-            gpy,
-            gax,
-            gay,
-            gop,
-            chans,
-            gids,
-            want_obj,
-            grect,
-            offsets,
-            lists,
-            W,
-            H,
-            ts,
-        )
+        with _LOCK:  # every kernel below is parallel (prange)
+            n_threads = _numba().get_num_threads()
+            px, py, ax, ay, opac, rect, in_frustum = K.project(
+                a_pc, a_lr, a_lo, cam.fx, cam.fy, cam.cx, cam.cy, W, H
+            )
+            live = np.flatnonzero(rect[:, 0] <= rect[:, 1])
+            order = live[np.argsort(a_pc[live, 2], kind="stable")]  # front to back, ties by index
+            gpx, gpy, gax, gay, gop, grect, chans, gids = K.gather(
+                order, a_pc, px, py, ax, ay, opac, rect, a_col, a_feat, ids.numpy()
+            )
+            offsets, lists = K.bin_gaussians(grect, W, H, ts)
+            color, depth, sil, feat, t_final, last, obj_id, obj_w, vis, pairs = K.forward(
+                gpx,
+                gpy,
+                gax,
+                gay,
+                gop,
+                chans,
+                gids,
+                want_obj,
+                grect,
+                offsets,
+                lists,
+                W,
+                H,
+                ts,
+                n_threads,
+            )
         ctx.saved = (
             a_pc,
             a_lr,
@@ -200,28 +195,35 @@ class _Rasterize(torch.autograd.Function):
                 return np.zeros(shape, np.float32)
             return g.detach().to(torch.float32).contiguous().numpy()
 
-        grads = _locked(
-            K.backward,
-            gpx,
-            gpy,
-            gax,
-            gay,
-            gop,
-            chans,
-            grect,
-            offsets,
-            lists,
-            W,
-            H,
-            ts,
+        gc, gd, gs, gf = (
             arr(g_color, H, W, 3),
             arr(g_depth, H, W),
             arr(g_sil, H, W),
             arr(g_feat, H, W, 3),
-            t_final,
-            last,
         )
-        d = K.chain(order, grads, a_pc, a_lr, a_lo, cam.fx, cam.fy, len(a_pc))
+        with _LOCK:
+            grads = K.backward(
+                gpx,
+                gpy,
+                gax,
+                gay,
+                gop,
+                chans,
+                grect,
+                offsets,
+                lists,
+                W,
+                H,
+                ts,
+                gc,
+                gd,
+                gs,
+                gf,
+                t_final,
+                last,
+                _numba().get_num_threads(),
+            )
+            d = K.chain(order, grads, a_pc, a_lr, a_lo, cam.fx, cam.fy, len(a_pc))
         return (*(torch.from_numpy(x) for x in d), None, None)
 
 
