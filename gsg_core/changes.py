@@ -336,6 +336,10 @@ class Appearance:
     """Extent [3] of the object's box (bbox_max - bbox_min)."""
 
 
+SIZE_CLEARLY_DIFFERENT = float(np.log(2.0))
+"""size_difference above which two boxes are taken to be different objects (2x in each extent)."""
+
+
 def size_difference(a: np.ndarray | None, b: np.ndarray | None) -> float:
     """Mean |log ratio| of two box extents [3], each sorted (orientation-free); 0 when either is
     unknown. 0 = same size, log(2) = twice as large in every dimension."""
@@ -358,10 +362,13 @@ def merge_moves(
 ) -> tuple[list[tuple[Disappearance, Appearance]], list[Disappearance], list[Appearance]]:
     """Pair disappearances with appearances of the same label and feature cosine >= threshold.
 
-    Greedy by highest cosine (to 3 decimals), ties broken by the more similar box size
-    (:func:`size_difference`: a moved object keeps its size, while label-only features make all
-    objects of one label identical), then by the shorter distance between the centres. Each side
-    is used once. Returns (pairs, unpaired disappearances, unpaired appearances).
+    Greedy by highest cosine (to 3 decimals); among equals a pair whose box sizes clearly differ
+    (:func:`size_difference` above ``SIZE_CLEARLY_DIFFERENT``: a moved object keeps its size, while
+    label-only features make all objects of one label identical) ranks after those of similar
+    size, then the shorter distance between the centres decides. Only a clear difference counts:
+    boxes of partly seen objects are noisy, and ranking by the raw size difference cross-paired two
+    same-size laptops on benchmark scene 0. Each side is used once. Returns (pairs, unpaired
+    disappearances, unpaired appearances).
     """
     cands = []
     for i, g in enumerate(gone):
@@ -371,7 +378,8 @@ def merge_moves(
             s = _cos(g.feature, a.feature)
             if s >= min_similarity:
                 dist = float(np.linalg.norm(np.asarray(g.center) - np.asarray(a.center)))
-                cands.append((-round(s, 3), size_difference(g.size, a.size), dist, i, j))
+                clearly_other = size_difference(g.size, a.size) > SIZE_CLEARLY_DIFFERENT
+                cands.append((-round(s, 3), clearly_other, dist, i, j))
     cands.sort()
     used_g, used_a, pairs = set(), set(), []
     for *_, i, j in cands:

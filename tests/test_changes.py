@@ -249,6 +249,21 @@ def test_merge_moves_identical_features_prefers_the_same_size():
     assert size_difference(None, big) == 0.0
 
 
+def test_merge_moves_noisy_sizes_of_one_size_fall_back_to_distance():
+    f = np.array([1.0, 0.0])
+    s = np.array([0.35, 0.25, 0.03])  # two laptops of one size, partly reconstructed
+    gone = [
+        Disappearance(1, "laptop", np.zeros(3), f, 3, 0.3, size=s),
+        Disappearance(2, "laptop", np.array([5.0, 0, 0]), f, 4, 0.4, size=s),
+    ]
+    new = [
+        Appearance(8, "laptop", np.array([0.3, 0, 0]), f, 5, 0.5, size=s * 1.3),
+        Appearance(7, "laptop", np.array([5.2, 0, 0]), f, 6, 0.6, size=s * 0.8),
+    ]
+    pairs, _, _ = merge_moves(gone, new, 0.9)
+    assert sorted((p[0].object_id, p[1].object_id) for p in pairs) == [(1, 8), (2, 7)]
+
+
 def test_finalize_events_keeps_the_old_id_and_writes_jsonl(tmp_path):
     g = _gaussians_at({2: (0.0, 0.0, 0.0), 5: (2.0, 1.0, 0.5), 6: (1.0, 1.0, 1.0)})
     table = _table({2: "box", 5: "cup", 6: "plant"})
