@@ -43,6 +43,7 @@ from gsg_core.changes import (
 from gsg_core.errors import SourceError
 from gsg_core.gaussians import PARAM_NAMES, Gaussians, object_extents
 from gsg_core.geometry import ate_rmse
+from gsg_core.registry import default_registry
 from gsg_core.tracking import Tracker, frame_tensors
 
 log = logging.getLogger(__name__)
@@ -299,6 +300,9 @@ def run_update(
     )
     # written right after the map's atomic directory swap, itself atomically (write beside, rename)
     write_events(out / CHANGES_FILE, events)
+    hook = default_registry().hook()
+    for e in events:
+        hook.gsg_change_event(event=e.to_json())
 
     def ate(a: list, b: list) -> float | None:
         return ate_rmse(np.stack(a), np.stack(b)) if a and len(a) == len(b) == n else None

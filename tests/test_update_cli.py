@@ -6,8 +6,10 @@ import json
 
 import pytest
 
+from gsg_core import hookimpl
 from gsg_core.changes import read_events
 from gsg_core.cli.main import main
+from gsg_core.registry import default_registry
 from gsg_core.store import load_map
 
 SCENE = ["--set", "source.preset=small", "--set", "source.frames=6", "--set", "source.width=96",
@@ -16,13 +18,30 @@ SCENE = ["--set", "source.preset=small", "--set", "source.frames=6", "--set", "s
 
 
 @pytest.mark.slow
+class _EventRecorder:
+    """A plugin implementing the run-phase hook gsg_change_event."""
+
+    def __init__(self) -> None:
+        self.events: list[dict] = []
+
+    @hookimpl
+    def gsg_change_event(self, event: dict) -> None:
+        self.events.append(event)
+
+
 def test_update_writes_map2_and_changes(tmp_path, capsys):
     m1, m2 = tmp_path / "m1", tmp_path / "m2"
     assert main(["-q", "run", *SCENE, "--out", str(m1)]) == 0
     capsys.readouterr()
     after = [*SCENE, "--set", "source.visit=after", "--set", "source.disappear=2",
              "--set", "source.relocate=1", "--set", "source.pose_noise=true"]  # fmt: skip
-    assert main(["-q", "update", str(m1), *after, "--out", str(m2), "--json"]) == 0
+    recorder = _EventRecorder()
+    pm = default_registry().pm
+    pm.register(recorder)
+    try:
+        assert main(["-q", "update", str(m1), *after, "--out", str(m2), "--json"]) == 0
+    finally:
+        pm.unregister(recorder)
     out = json.loads(capsys.readouterr().out)  # exactly one JSON object on stdout
     assert out["frames"] == 6 and out["map"] == str(m2)
     assert set(out["events"]) == {"disappeared", "appeared", "moved"}
@@ -33,6 +52,7 @@ def test_update_writes_map2_and_changes(tmp_path, capsys):
     assert len(saved.gaussians) == out["n_gaussians"]
     events = read_events(m2 / "changes.jsonl")
     assert events == out["changes"]
+    assert recorder.events == events  # plugins saw exactly what was written
     for e in events:
         assert e["type"] in ("disappeared", "appeared", "moved")
         assert ("previous_center" in e) == (e["type"] == "moved")
