@@ -383,6 +383,16 @@ class SkipLog:
         return len(self.skipped)
 
 
+@dataclass(frozen=True)
+class FrameFiles:
+    """One numbered frame of a file-per-frame dataset: its colour and depth files and its pose."""
+
+    number: int
+    color: Path
+    depth: Path
+    pose: np.ndarray
+
+
 class IndexedSource:
     """A dataset whose frames are known up front: ``self.items`` (one per selected frame) and a
     ``load(item) -> RawFrame`` that subclasses provide. Handles on_error, counting, processing.

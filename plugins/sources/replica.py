@@ -21,6 +21,7 @@ import numpy as np
 
 from gsg_core.errors import SourceError
 from gsg_core.frames import (
+    FrameFiles,
     FrameOptions,
     IndexedSource,
     PoseMode,
@@ -135,14 +136,6 @@ def read_objects(path: Path) -> dict[int, str]:
     return labels
 
 
-@dataclass(frozen=True)
-class _Item:
-    number: int
-    color: Path
-    depth: Path
-    pose: np.ndarray
-
-
 class ReplicaSource(IndexedSource):
     """Frames of a Replica-layout folder (see the module docstring)."""
 
@@ -169,7 +162,7 @@ class ReplicaSource(IndexedSource):
             self.labels = read_objects(inst_dir / "objects.json")
         self.n_total = len(frames)
 
-        self.items: list[_Item] = []
+        self.items: list[FrameFiles] = []
         for pos in select_indices(len(frames), cfg):
             number, color = frames[pos]
             name = str(color)
@@ -184,7 +177,7 @@ class ReplicaSource(IndexedSource):
                 drop_or_raise(cfg, self.skips, name, SourceError(pose))
                 continue
             depth = results / f"depth{number:06d}.png"
-            self.items.append(_Item(number, color, depth, pose))
+            self.items.append(FrameFiles(number, color, depth, pose))
         self._check_nonempty("replica")
 
     def _camera(self, cam: dict | None, cam_file: Path | None, first: Path) -> tuple[Camera, float]:
@@ -217,10 +210,10 @@ class ReplicaSource(IndexedSource):
             raise SourceError(f"replica: depth scale must be positive, got {scale}")
         return Camera(vals["fx"], vals["fy"], vals["cx"], vals["cy"], w, h), scale
 
-    def item_name(self, item: _Item) -> str:
+    def item_name(self, item: FrameFiles) -> str:
         return f"frame {item.number} ({item.color})"
 
-    def load(self, item: _Item) -> RawFrame:
+    def load(self, item: FrameFiles) -> RawFrame:
         what = f"frame {item.number}"
         rgb = read_color(item.color, what)
         depth = depth_from_uint16(read_uint16(item.depth, what), self.depth_scale)

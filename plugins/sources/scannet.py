@@ -19,6 +19,7 @@ import numpy as np
 
 from gsg_core.errors import SourceError
 from gsg_core.frames import (
+    FrameFiles,
     FrameOptions,
     IndexedSource,
     PoseMode,
@@ -54,14 +55,6 @@ class ScanNetConfig(FrameOptions):
     """Frame rate used to make timestamps (the export has none)."""
 
 
-@dataclass(frozen=True)
-class _Item:
-    number: int
-    color: Path
-    depth: Path
-    pose: np.ndarray
-
-
 def _numbered(folder: Path, suffixes: tuple[str, ...]) -> dict[int, Path]:
     out = {}
     for p in folder.iterdir():
@@ -93,7 +86,7 @@ class ScanNetSource(IndexedSource):
         self.invalid_poses = 0
         """Frames dropped because their pose is inf/NaN (ScanNet's 'tracking lost')."""
 
-        self.items: list[_Item] = []
+        self.items: list[FrameFiles] = []
         for pos in select_indices(len(numbers), cfg):
             n = numbers[pos]
             pose_file = self.root / "pose" / f"{n}.txt"
@@ -108,7 +101,7 @@ class ScanNetSource(IndexedSource):
             except SourceError as exc:
                 drop_or_raise(cfg, self.skips, what, exc)
                 continue
-            self.items.append(_Item(n, colors[n], self.root / "depth" / f"{n}.png", pose))
+            self.items.append(FrameFiles(n, colors[n], self.root / "depth" / f"{n}.png", pose))
         self._check_nonempty("scannet")
 
     def _camera(self, dw: int, dh: int) -> Camera:
@@ -120,10 +113,10 @@ class ScanNetSource(IndexedSource):
         cw, ch = self.color_size
         return Camera.from_K(K, int(cw), int(ch)).resized(dw, dh)
 
-    def item_name(self, item: _Item) -> str:
+    def item_name(self, item: FrameFiles) -> str:
         return f"frame {item.number} ({item.color})"
 
-    def load(self, item: _Item) -> RawFrame:
+    def load(self, item: FrameFiles) -> RawFrame:
         what = f"frame {item.number}"
         rgb = read_color(item.color, what)
         rgb = resize_color(rgb, self.native.width, self.native.height)

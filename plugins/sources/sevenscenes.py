@@ -13,10 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
-import numpy as np
-
 from gsg_core.errors import SourceError
 from gsg_core.frames import (
+    FrameFiles,
     FrameOptions,
     IndexedSource,
     PoseMode,
@@ -57,14 +56,6 @@ class SevenScenesConfig(FrameOptions):
     """Frame rate used to make timestamps (the layout has none)."""
 
 
-@dataclass(frozen=True)
-class _Item:
-    number: int
-    color: Path
-    depth: Path
-    pose: np.ndarray
-
-
 class SevenScenesSource(IndexedSource):
     """Frames of a 7-Scenes sequence folder (see the module docstring)."""
 
@@ -85,7 +76,7 @@ class SevenScenesSource(IndexedSource):
         self.native = self._camera(w, h)
         self.depth_scale = cfg.depth_scale
         self.n_total = len(frames)
-        self.items: list[_Item] = []
+        self.items: list[FrameFiles] = []
         for pos in select_indices(len(frames), cfg):
             n, color = frames[pos]
             pose_file = self.root / f"frame-{n:06d}.pose.txt"
@@ -95,7 +86,7 @@ class SevenScenesSource(IndexedSource):
             except SourceError as exc:
                 drop_or_raise(cfg, self.skips, what, exc)
                 continue
-            self.items.append(_Item(n, color, self.root / f"frame-{n:06d}.depth.png", pose))
+            self.items.append(FrameFiles(n, color, self.root / f"frame-{n:06d}.depth.png", pose))
         self._check_nonempty("sevenscenes")
 
     def _camera(self, w: int, h: int) -> Camera:
@@ -107,10 +98,10 @@ class SevenScenesSource(IndexedSource):
             return Camera.from_K(read_matrix(f, (3, 3), "sevenscenes"), w, h)
         return Camera(*SEVENSCENES_K, w, h)
 
-    def item_name(self, item: _Item) -> str:
+    def item_name(self, item: FrameFiles) -> str:
         return f"frame {item.number} ({item.color})"
 
-    def load(self, item: _Item) -> RawFrame:
+    def load(self, item: FrameFiles) -> RawFrame:
         what = f"frame {item.number}"
         rgb = read_color(item.color, what)
         depth = depth_from_uint16(read_uint16(item.depth, what), self.depth_scale, INVALID_DEPTH)
