@@ -199,6 +199,27 @@ class FakeSamDecoder(nn.Module):
         return low, iou, low
 
 
+def export_sam_decoder(
+    module: torch.nn.Module,
+    path: Path,
+    orig_size: tuple[float, float],
+    dynamic_axes: dict | None = None,
+) -> Path:
+    """Export ``module`` with SAM's decoder signature (the inputs and outputs of the real export)."""
+    args = (
+        torch.zeros(1, 256, 64, 64),
+        torch.zeros(1, 3, 2),
+        torch.zeros(1, 3),
+        torch.zeros(1, 1, 256, 256),
+        torch.zeros(1),
+        torch.tensor(list(orig_size)),
+    )
+    names = ["image_embeddings", "point_coords", "point_labels", "mask_input", "has_mask_input",
+             "orig_im_size"]  # fmt: skip
+    outs = ["masks", "iou_predictions", "low_res_masks"]
+    return _export(module, args, path, names, outs, dynamic_axes=dynamic_axes)
+
+
 def build_sam(folder: Path, variant: str = "sam") -> tuple[Path, Path]:
     """encoder + decoder ONNX pair. variant 'sam': encoder input 'image' [1,3,1024,1024];
     'mobile_sam_hwc': encoder input 'input_image' [h,w,3] with the preprocessing inside."""
@@ -220,27 +241,10 @@ def build_sam(folder: Path, variant: str = "sam") -> tuple[Path, Path]:
     else:
         raise ValueError(variant)
     dec = folder / f"{variant}_decoder.onnx"
-    args = (
-        torch.zeros(1, 256, 64, 64),
-        torch.zeros(1, 3, 2),
-        torch.zeros(1, 3),
-        torch.zeros(1, 1, 256, 256),
-        torch.zeros(1),
-        torch.tensor([480.0, 640.0]),
-    )
-    _export(
+    export_sam_decoder(
         FakeSamDecoder(),
-        args,
         dec,
-        [
-            "image_embeddings",
-            "point_coords",
-            "point_labels",
-            "mask_input",
-            "has_mask_input",
-            "orig_im_size",
-        ],
-        ["masks", "iou_predictions", "low_res_masks"],
+        orig_size=(480.0, 640.0),
         dynamic_axes={"point_coords": {1: "num_points"}, "point_labels": {1: "num_points"}},
     )
     return enc, dec

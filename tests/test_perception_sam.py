@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from perception_fakes import build_sam, build_wrong_model, synthetic_rgb
+from perception_fakes import build_sam, build_wrong_model, export_sam_decoder, synthetic_rgb
 
 from gsg_core.errors import ModelError
 from gsg_core.types import Camera, Detection, Frame
@@ -128,7 +128,6 @@ def test_missing_and_wrong_files(tmp_path):
 
 def test_mask_choice_with_several_masks(tmp_path):
     import torch
-    from perception_fakes import _export
 
     class ThreeMasks(torch.nn.Module):
         """M = 3 low-res masks: left third, middle third, right third; IoUs 0.2, 0.9, 0.5."""
@@ -167,29 +166,7 @@ def test_mask_choice_with_several_masks(tmp_path):
             return masks[None], iou, masks[None]
 
     enc, _ = build_sam(tmp_path, "sam")
-    dec = tmp_path / "three.onnx"
-    args = (
-        torch.zeros(1, 256, 64, 64),
-        torch.zeros(1, 3, 2),
-        torch.zeros(1, 3),
-        torch.zeros(1, 1, 256, 256),
-        torch.zeros(1),
-        torch.tensor([100.0, 100.0]),
-    )
-    _export(
-        ThreeMasks(),
-        args,
-        dec,
-        [
-            "image_embeddings",
-            "point_coords",
-            "point_labels",
-            "mask_input",
-            "has_mask_input",
-            "orig_im_size",
-        ],
-        ["masks", "iou_predictions", "low_res_masks"],
-    )
+    dec = export_sam_decoder(ThreeMasks(), tmp_path / "three.onnx", orig_size=(100.0, 100.0))
     frame = _frame(synthetic_rgb(100, 100, (10, 10, 20, 20)))  # square: no padding
     for choice, cols, iou in [("first", slice(0, 33), 0.2), ("best_iou", slice(34, 66), 0.9)]:
         seg = SamSegmenter(SamConfig(encoder=enc, decoder=dec, mask_choice=choice))
