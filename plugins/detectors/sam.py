@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 
 from gsg_core.errors import ModelError
+from gsg_core.onnx_session import open_onnx_session
 from gsg_core.registry import PluginSpec, requires_modules
 from gsg_core.types import Detection, Frame
 
@@ -140,27 +141,15 @@ def upscale_logits(
 
 
 def _session(path: Path, cfg: SamConfig, what: str, expected: str) -> Any:
-    import onnxruntime as ort
-
-    if not path.is_file():
-        raise ModelError(
-            f"sam: {what} model file not found: {path}. Expected {expected}; see {DOCS} for the "
-            "export commands"
-        )
-    opts = ort.SessionOptions()
-    if cfg.threads > 0:
-        opts.intra_op_num_threads = cfg.threads
-    avail = ort.get_available_providers()
-    chosen = cfg.providers or [
-        p for p in ("CUDAExecutionProvider", "CPUExecutionProvider") if p in avail
-    ]
-    try:
-        return ort.InferenceSession(str(path), sess_options=opts, providers=chosen)
-    except Exception as exc:  # onnxruntime raises its own exception types for bad files
-        raise ModelError(
-            f"sam: cannot load the {what} {path} with onnxruntime: {type(exc).__name__}: {exc}. "
-            f"Expected {expected}; see {DOCS}"
-        ) from exc
+    return open_onnx_session(
+        path,
+        cfg.providers,
+        cfg.threads,
+        missing=f"sam: {what} model file not found: {path}. Expected {expected}; see {DOCS} for "
+        "the export commands",
+        unloadable=f"sam: cannot load the {what} {path} with onnxruntime: {{error}}. "
+        f"Expected {expected}; see {DOCS}",
+    )
 
 
 # ---------------------------------------------------------------------------------------------

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from gsg_core.errors import ModelError, ShapeError
+from gsg_core.onnx_session import open_onnx_session
 from gsg_core.registry import PluginSpec, requires_modules
 from gsg_core.types import Detection, Frame
 
@@ -230,27 +231,15 @@ def output_kind(shape: tuple[int, ...], nc: int | None, fmt: str) -> str:
 
 def onnx_session(path: Path, providers: list[str], threads: int, what: str) -> Any:
     """An onnxruntime session for ``path``; ModelError naming the file when it cannot load."""
-    import onnxruntime as ort
-
-    if not path.is_file():
-        raise ModelError(
-            f"{what} model file not found: {path}. Expected {EXPECTED}; see {DOCS} "
-            "for the export commands"
-        )
-    opts = ort.SessionOptions()
-    if threads > 0:
-        opts.intra_op_num_threads = threads
-    avail = ort.get_available_providers()
-    chosen = providers or [
-        p for p in ("CUDAExecutionProvider", "CPUExecutionProvider") if p in avail
-    ]
-    try:
-        return ort.InferenceSession(str(path), sess_options=opts, providers=chosen)
-    except Exception as exc:  # onnxruntime raises its own exception types for bad files
-        raise ModelError(
-            f"{what}: cannot load {path} with onnxruntime: {type(exc).__name__}: "
-            f"{exc}. Expected {EXPECTED}; see {DOCS}"
-        ) from exc
+    return open_onnx_session(
+        path,
+        providers,
+        threads,
+        missing=f"{what} model file not found: {path}. Expected {EXPECTED}; see {DOCS} "
+        "for the export commands",
+        unloadable=f"{what}: cannot load {path} with onnxruntime: {{error}}. "
+        f"Expected {EXPECTED}; see {DOCS}",
+    )
 
 
 # ---------------------------------------------------------------------------------------------
