@@ -77,6 +77,35 @@ def new_pixel_mask(
     return mask & valid
 
 
+def coarse_detail_mask(
+    radius_rend: torch.Tensor,
+    depth_obs: torch.Tensor,
+    footprint_scale: float,
+    ratio: float,
+    color_rend: torch.Tensor,
+    color_obs: torch.Tensor,
+    color_error: float,
+) -> torch.Tensor:
+    """[H,W] bool: pixels the map covers only with Gaussians too coarse for this view.
+
+    gsg's extension (not in the paper): a surface first seen from far away is seeded with
+    Gaussians of that view's pixel footprint; seen close up it stays blurred, because the
+    silhouette test does not fire where the map is already opaque. A pixel is added when the
+    Gaussians rendered there are on average (weights w_i) more than ``ratio`` times this view's
+    seeding radius (``footprint_scale`` x D_obs, i.e. radius_scale x subsample / f) and its colour
+    is off by more than ``color_error`` (mean absolute error, colour in [0, 1]). A view seen again
+    from the distance it was seeded at adds nothing, so revisits stay bounded.
+
+    radius_rend [H,W]: sum w_i r_i / sum w_i; depth_obs [H,W]; colours [H,W,3]."""
+    if not (radius_rend.shape == depth_obs.shape == color_rend.shape[:2] == color_obs.shape[:2]):
+        raise ShapeError(f"coarse_detail_mask: shapes differ {list(radius_rend.shape)}, "
+                         f"{list(depth_obs.shape)}, {list(color_rend.shape)}, "
+                         f"{list(color_obs.shape)}")  # fmt: skip
+    coarse = radius_rend > ratio * footprint_scale * depth_obs
+    off = (color_rend - color_obs).abs().mean(-1) > color_error
+    return coarse & off & (depth_obs > 0)
+
+
 def subsample_grid(
     shape: tuple[int, int], step: int, offset: tuple[int, int] = (0, 0)
 ) -> torch.Tensor:

@@ -30,12 +30,19 @@ import torch
 
 from gsg_core.association import Association, associate
 from gsg_core.codebook import instance_feature
-from gsg_core.densify import frame_offset, new_pixel_mask, seed_gaussians, subsample_grid
+from gsg_core.densify import (
+    coarse_detail_mask,
+    frame_offset,
+    new_pixel_mask,
+    seed_gaussians,
+    subsample_grid,
+)
 from gsg_core.errors import ConfigError, SourceError
 from gsg_core.gaussians import PARAM_NAMES, Gaussians, ObjectTable
 from gsg_core.keyframes import Keyframe, select_keyframes
 from gsg_core.losses import LossTerms, mapping_loss
 from gsg_core.masks import MaskCleanConfig, clean_detections
+from gsg_core.optim import SelectiveAdam
 from gsg_core.types import Camera, Detection, Frame, PoseSource
 
 log = logging.getLogger(__name__)
@@ -72,19 +79,37 @@ class MappingConfig:
     """n: every n-th mapped frame becomes a keyframe."""
     n_keyframes: int = 4
     """m: keyframes optimised together with the current frame (by overlap and recency)."""
-    iterations: int = 8
-    """Optimisation steps per frame (each renders one view forward and backward); 12 gives
-    +0.5 dB on the first 16 frames at 1.35x the time per frame."""
+    iterations: int = 5
+    """Optimisation steps per frame (each renders one view forward and backward). Per step, the
+    final pass over all views buys more than the per-frame steps: on the built-in scene 6 per
+    frame + 400 final and 4 + 600 give the same PSNR (32.2 / 32.4 dB) in the same time; 5 + 300
+    keeps the default run under 3 minutes on 2 cores."""
     iterations_first: int = 40
     """Optimisation steps for the first frame of an empty map."""
     current_frame_every: int = 2
     """Every this-th step optimises the current frame; the others cycle the chosen keyframes."""
-    final_iterations: int = 100
-    """Steps of a final refinement pass at the end of a run over the whole map, cycling every
-    keyframe (gsg, SplaTAM-style; 0 = none)."""
+    final_iterations: int = 300
+    """Steps of a final refinement pass at the end of a run over the whole map, cycling the
+    refinement views (gsg, SplaTAM-style; 0 = none)."""
+    final_views: str = "all"
+    """Views of the final pass: ``all`` mapped frames of this run (kept in memory, not saved;
+    thinned to ``final_max_views``) or ``keyframes``."""
+    final_max_views: int = 200
+    """At most this many views are kept for the final pass (every other one is dropped when
+    the list is full, so they stay spread over the run)."""
     color_error_threshold: float = 0.0
     """Densify also where the map's rendered colour is off by more than this mean absolute error
     (colour in [0, 1]; gsg, not in the paper; 0 = only the paper's silhouette/depth rule)."""
+    optimizer: str = "selective_adam"
+    """``selective_adam`` (gsg_core.optim: only Gaussians with a gradient in a step move) or
+    ``adam`` (torch.optim.Adam: stale momentum keeps moving Gaussians outside the view; 1.4 dB
+    lower after the final pass on the built-in scene)."""
+    detail_radius_ratio: float = 2.0
+    """Densify also where the Gaussians rendered at a pixel are on average more than this times
+    the view's seeding radius and the colour is off by more than ``detail_color_error``
+    (gsg_core.densify.coarse_detail_mask; gsg, not in the paper; 0 = off)."""
+    detail_color_error: float = 0.05
+    """Colour error (mean absolute, colour in [0, 1]) a coarse pixel needs to be densified."""
     lr_means: float = 5e-4
     """Adam learning rate of the Gaussian centres (metres)."""
     lr_log_radii: float = 1e-3
@@ -130,8 +155,16 @@ class MappingConfig:
         for name in ("keyframe_every", "subsample", "current_frame_every"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"mapping.{name} must be >= 1, got {getattr(self, name)}")
+        if self.optimizer not in ("selective_adam", "adam"):
+            raise ConfigError(f"mapping.optimizer must be 'selective_adam' or 'adam', "
+                              f"got {self.optimizer!r}")
         if self.holdout_every == 1 or self.holdout_every < 0:
             raise ConfigError(f"mapping.holdout_every must be 0 or >= 2, got {self.holdout_every}")
+        if self.final_views not in ("all", "keyframes"):
+            raise ConfigError(f"mapping.final_views must be 'all' or 'keyframes', "
+                              f"got {self.final_views!r}")
+        if self.final_max_views < 1:
+            raise ConfigError(f"mapping.final_max_views must be >= 1, got {self.final_max_views}")
         for name in ("iterations", "iterations_first", "n_keyframes", "max_frames",
                      "checkpoint_every", "final_iterations"):  # fmt: skip
             if getattr(self, name) < 0:
@@ -301,20 +334,29 @@ def optimise(
 ) -> tuple[Gaussians, LossTerms | None]:
     """Adam on every float parameter of ``gaussians`` against ``views`` (views[0] = the current
     frame, every ``current_frame_every``-th step; the others cycle views[1:]; with ``cycle_all``
-    every step takes the next view in turn). Returns the optimised Gaussians (detached) and the
+    every step takes the next view of a seeded random order, each view once per pass). Returns the optimised Gaussians (detached) and the
     last step's loss terms."""
     if iterations <= 0 or len(gaussians) == 0 or not views:
         return gaussians, None
     params = {n: getattr(gaussians, n).detach().clone().requires_grad_(True) for n in PARAM_NAMES}
     lrs = cfg.learning_rates()
-    opt = torch.optim.Adam([{"params": [params[n]], "lr": lrs[n]} for n in PARAM_NAMES])
+    if cfg.optimizer == "selective_adam":
+        opt: Any = SelectiveAdam([params[n] for n in PARAM_NAMES], [lrs[n] for n in PARAM_NAMES])
+    else:
+        opt = torch.optim.Adam([{"params": [params[n]], "lr": lrs[n]} for n in PARAM_NAMES])
     outputs = frozenset({"color", "depth"} | ({"feature"} if cfg.w_feature > 0 else set()))
     ids = gaussians.object_ids
     terms = None
     k = 0
+    order: list[int] = []
+    rng = np.random.default_rng(cfg.seed)
     for step in range(iterations):
         if cycle_all:
-            v = views[step % len(views)]
+            # every view once per pass, in a new random order each pass (+0.4 dB over index
+            # order on the built-in scene: neighbouring views no longer come in runs)
+            if not order:
+                order = rng.permutation(len(views)).tolist()
+            v = views[order.pop()]
         elif step % cfg.current_frame_every == 0 or len(views) == 1:
             v = views[0]
         else:
@@ -325,9 +367,12 @@ def optimise(
         terms = mapping_loss(out.color, out.depth, out.feature, v.rgb, v.depth, v.feature,
                              w_color=cfg.w_color, w_depth=cfg.w_depth, w_feature=cfg.w_feature,
                              l1_weight=cfg.l1_weight)  # fmt: skip
-        opt.zero_grad(set_to_none=True)
+        opt.zero_grad()
         terms.total.backward()
         opt.step()
+    if terms is not None:  # drop the autograd graph of the last step
+        terms = LossTerms(*(t.detach() for t in (terms.total, terms.color, terms.depth,
+                                                 terms.feature)))  # fmt: skip
     return Gaussians(**{n: p.detach() for n, p in params.items()}, object_ids=ids), terms
 
 
@@ -351,6 +396,8 @@ class Mapper:
         # (the loaded map) take no part in optimisation or pruning, so objects the update does not
         # touch keep their Gaussians exactly. The updater keeps it in step with its deletions.
         self.n_frozen = 0
+        # every mapped frame of this run, for the final pass (final_views: all); not saved
+        self.final_views: list[Keyframe] = []
 
     def map_frame(self, frame: Frame, detections: list[Detection], pose: np.ndarray) -> FrameReport:
         """Map one frame observed from ``pose`` ([4,4] camera-to-world) with its detections."""
@@ -383,6 +430,11 @@ class Mapper:
         new = new_pixel_mask(rend["silhouette"], rend["depth"], depth, cfg.silhouette_threshold,
                              cfg.depth_error_factor, rend["color"], rgb,
                              cfg.color_error_threshold)  # fmt: skip
+        if cfg.detail_radius_ratio > 0 and rend["radius"] is not None:
+            f = 0.5 * (cam.fx + cam.fy)
+            new |= coarse_detail_mask(rend["radius"], depth, cfg.radius_scale * cfg.subsample / f,
+                                      cfg.detail_radius_ratio, rend["color"], rgb,
+                                      cfg.detail_color_error)  # fmt: skip
         grid = subsample_grid(hw, cfg.subsample, frame_offset(frame.index, cfg.subsample, cfg.seed))
         seeded = seed_gaussians(rgb, depth, new & grid, torch.from_numpy(pixel_ids), cam, pose_t,
                                 opacity=cfg.init_opacity, radius_scale=cfg.radius_scale,
@@ -415,9 +467,14 @@ class Mapper:
         if rep.n_pruned:
             st.gaussians = st.gaussians.select(keep)
         # keyframe
+        view = Keyframe(frame.index, frame.rgb.copy(), frame.depth.copy(),
+                        np.asarray(pose, np.float64), pixel_ids, cam)  # fmt: skip
         if st.frames_mapped % cfg.keyframe_every == 0:
-            st.keyframes.append(Keyframe(frame.index, frame.rgb.copy(), frame.depth.copy(),
-                                         np.asarray(pose, np.float64), pixel_ids, cam))  # fmt: skip
+            st.keyframes.append(view)
+        if cfg.final_views == "all" and cfg.final_iterations > 0:
+            self.final_views.append(view)
+            if len(self.final_views) > cfg.final_max_views:
+                self.final_views = self.final_views[::2]
         st.frames_mapped += 1
         rep.n_gaussians = len(st.gaussians)
         rep.seconds = time.perf_counter() - t0
@@ -425,13 +482,18 @@ class Mapper:
 
     def refine(self, iterations: int | None = None) -> LossTerms | None:
         """Final refinement: ``iterations`` (default ``final_iterations``) Adam steps on every
-        Gaussian (but the first ``n_frozen``) cycling all keyframes, then pruning. Returns the
-        last step's loss terms (None when nothing ran)."""
+        Gaussian (but the first ``n_frozen``) cycling the refinement views (this run's mapped
+        frames with ``final_views: all`` plus the keyframes they do not include, or only the
+        keyframes), then pruning. Returns the last step's loss terms (None when nothing ran)."""
         cfg, st = self.cfg, self.state
         n = cfg.final_iterations if iterations is None else iterations
-        if n <= 0 or not st.keyframes or len(st.gaussians) <= self.n_frozen:
+        records = list(self.final_views)
+        have = {k.index for k in records}
+        records += [k for k in st.keyframes if k.index not in have]
+        records.sort(key=lambda k: k.index)
+        if n <= 0 or not records or len(st.gaussians) <= self.n_frozen:
             return None
-        views = [View.from_keyframe(k) for k in st.keyframes]
+        views = [View.from_keyframe(k) for k in records]
         idx = torch.arange(self.n_frozen, len(st.gaussians))
         sub, terms = optimise(st.gaussians.select(idx), views, self.renderer, cfg, n,
                               cycle_all=True)  # fmt: skip
@@ -450,14 +512,22 @@ class Mapper:
         if len(g) == 0:
             z = torch.zeros(cam.height, cam.width)
             return {"object_id": np.full((cam.height, cam.width), -1, np.int64), "silhouette": z,
-                    "depth": z.clone(), "color": None}  # fmt: skip
+                    "depth": z.clone(), "color": None, "radius": None}  # fmt: skip
         outputs = {"object_id", "silhouette", "depth"}
-        if self.cfg.color_error_threshold > 0:
+        detail = self.cfg.detail_radius_ratio > 0
+        if self.cfg.color_error_threshold > 0 or detail:
             outputs.add("color")
+        if detail:
+            # the radius image: render the radii through the feature channel (any backend)
+            outputs.add("feature")
+            g = Gaussians(g.means, g.log_radii, g.opacity_logits, g.colors,
+                          g.radii[:, None].expand(-1, 3).contiguous(), g.object_ids)  # fmt: skip
         with torch.no_grad():
             out = self.renderer.render(g, cam, pose, outputs=frozenset(outputs))
-        return {"object_id": out.object_id.cpu().numpy(), "silhouette": out.silhouette.detach(),
-                "depth": out.depth.detach(),
+        sil = out.silhouette.detach()
+        radius = out.feature[..., 0].detach() / sil.clamp_min(1e-6) if detail else None
+        return {"object_id": out.object_id.cpu().numpy(), "silhouette": sil,
+                "depth": out.depth.detach(), "radius": radius,
                 "color": None if out.color is None else out.color.detach()}  # fmt: skip
 
     def _write_back(self, idx: torch.Tensor, sub: Gaussians) -> None:
@@ -645,8 +715,8 @@ def run_mapping(
     if cfg.final_iterations and state.frames_mapped > resumed_mapped:
         mapper.refine()
     refine_seconds = time.perf_counter() - t_refine
-    log.info("final refinement: %d steps over %d keyframes in %.1f s", cfg.final_iterations,
-             len(state.keyframes), refine_seconds)  # fmt: skip
+    log.info("final refinement: %d steps over %d views in %.1f s", cfg.final_iterations,
+             len(mapper.final_views) or len(state.keyframes), refine_seconds)  # fmt: skip
     graph, note = build_graph_dict(state, comps.llm, config.graph)
     save(graph)  # with config.yaml, as gsg_core.config.write_resolved writes it
     by_label: dict[str, int] = {}

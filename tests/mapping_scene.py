@@ -80,15 +80,17 @@ def trajectory(n: int, span: float = 0.6) -> list[np.ndarray]:
     return [look_at_np(np.array([x, -0.6, 1.0]), np.array([0.0, 1.6, 0.2])) for x in xs]
 
 
-def frames(n: int = 6, width: int = 64, height: int = 48) -> list[Frame]:
+def frame_at(pose: np.ndarray, width: int = 64, height: int = 48, index: int = 0) -> Frame:
+    """The frame seen from ``pose`` (camera-to-world)."""
     cam = camera(width, height)
-    out = []
-    for i, pose in enumerate(trajectory(n)):
-        rgb, depth, ids = raycast(cam, pose)
-        out.append(Frame(index=i, timestamp=i / 10, rgb=rgb, depth=depth, camera=cam, pose=pose,
-                         pose_source=PoseSource.GROUND_TRUTH, gt_pose=pose, instance_ids=ids,
-                         instance_labels={k: v[0] for k, v in BOXES.items()}))  # fmt: skip
-    return out
+    rgb, depth, ids = raycast(cam, pose)
+    return Frame(index=index, timestamp=index / 10, rgb=rgb, depth=depth, camera=cam, pose=pose,
+                 pose_source=PoseSource.GROUND_TRUTH, gt_pose=pose, instance_ids=ids,
+                 instance_labels={k: v[0] for k, v in BOXES.items()})  # fmt: skip
+
+
+def frames(n: int = 6, width: int = 64, height: int = 48) -> list[Frame]:
+    return [frame_at(pose, width, height, i) for i, pose in enumerate(trajectory(n))]
 
 
 def one_hot(label: str) -> np.ndarray:

@@ -9,6 +9,7 @@ import torch
 
 from gsg_core.codebook import PALETTE, instance_feature
 from gsg_core.densify import (
+    coarse_detail_mask,
     frame_offset,
     median_depth_error,
     new_pixel_mask,
@@ -99,3 +100,18 @@ def test_colour_error_adds_pixels_where_the_map_is_wrong() -> None:
     m = new_pixel_mask(sil, d, d, 0.5, 50.0, rend, obs, 0.1)
     assert torch.equal(m, torch.tensor([[False, True, False], [False, False, False]]))
     assert not new_pixel_mask(sil, d, d, 0.5, 50.0, rend, obs, 0.0).any()  # off by default
+
+
+def test_coarse_detail_mask_by_hand() -> None:
+    # this view's seeding radius: footprint_scale x depth = 0.01 x 2 m = 2 cm
+    d = torch.full((2, 3), 2.0)
+    d[1, 2] = 0.0
+    r = torch.tensor([[0.03, 0.05, 0.05], [0.05, 0.01, 0.05]])
+    obs = torch.zeros(2, 3, 3)
+    rend = torch.full((2, 3, 3), 0.1)  # mean abs error 0.1 everywhere
+    rend[1, 0] = 0.02  # coarse but the colour is right
+    m = coarse_detail_mask(r, d, 0.01, 2.0, rend, obs, 0.05)
+    # (0,0) 3 cm is not > 2 x 2 cm; (0,1), (0,2) 5 cm are; (1,0) colour fine; (1,1) fine radius;
+    # (1,2) invalid depth
+    assert torch.equal(m, torch.tensor([[False, True, True], [False, False, False]]))
+    assert coarse_detail_mask(r, d, 0.01, 1.0, rend, obs, 0.05)[0, 0]  # 3 cm > 1 x 2 cm

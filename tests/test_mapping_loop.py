@@ -132,6 +132,38 @@ def test_final_refinement_lowers_the_keyframe_loss(renderer) -> None:
     assert Mapper(small_cfg(), renderer).refine(5) is None  # empty map: nothing to do
 
 
+def test_close_up_view_densifies_coarse_surface(renderer) -> None:
+    # the first view is seen from far away (Gaussians of its pixel footprint); moving the camera
+    # halfway to the wall makes them twice too coarse, where the texture is then blurred
+    far = ms.frames(1, W, H)[0]
+    near_pose = far.pose.copy()
+    near_pose[:3, 3] += 0.5 * far.pose[:3, 2] * float(np.median(far.depth[far.depth > 0]))
+    near = ms.frame_at(near_pose, W, H, index=1)
+    counts = []
+    for ratio in (0.0, 1.5):
+        m = Mapper(small_cfg(iterations_first=0, iterations=0, detail_radius_ratio=ratio,
+                             detail_color_error=0.02), renderer)  # fmt: skip
+        m.map_frame(far, [], far.pose)
+        counts.append(m.map_frame(near, [], near.pose).n_added)
+    assert counts[1] > counts[0] + 20
+
+
+def test_final_pass_uses_every_mapped_frame(renderer) -> None:
+    frames = ms.frames(5, W, H)
+    m = Mapper(small_cfg(iterations=1, iterations_first=2, keyframe_every=3), renderer)
+    for f in frames:
+        m.map_frame(f, [], f.pose)
+    assert [k.index for k in m.state.keyframes] == [0, 3]
+    assert [v.index for v in m.final_views] == [0, 1, 2, 3, 4]
+    m = Mapper(small_cfg(final_views="keyframes"), renderer)
+    m.map_frame(frames[0], [], frames[0].pose)
+    assert m.final_views == []
+    thin = Mapper(small_cfg(iterations=0, iterations_first=0, final_max_views=3), renderer)
+    for f in frames:
+        thin.map_frame(f, [], f.pose)
+    assert [v.index for v in thin.final_views] == [0, 2, 4]  # every other one dropped when full
+
+
 def test_holdout_rule() -> None:
     assert [i for i in range(12) if is_held_out(i, 4)] == [3, 7, 11]
     assert not any(is_held_out(i, 0) for i in range(10))
