@@ -156,13 +156,15 @@ class MappingConfig:
             if getattr(self, name) < 1:
                 raise ConfigError(f"mapping.{name} must be >= 1, got {getattr(self, name)}")
         if self.optimizer not in ("selective_adam", "adam"):
-            raise ConfigError(f"mapping.optimizer must be 'selective_adam' or 'adam', "
-                              f"got {self.optimizer!r}")
+            raise ConfigError(
+                f"mapping.optimizer must be 'selective_adam' or 'adam', got {self.optimizer!r}"
+            )
         if self.holdout_every == 1 or self.holdout_every < 0:
             raise ConfigError(f"mapping.holdout_every must be 0 or >= 2, got {self.holdout_every}")
         if self.final_views not in ("all", "keyframes"):
-            raise ConfigError(f"mapping.final_views must be 'all' or 'keyframes', "
-                              f"got {self.final_views!r}")
+            raise ConfigError(
+                f"mapping.final_views must be 'all' or 'keyframes', got {self.final_views!r}"
+            )
         if self.final_max_views < 1:
             raise ConfigError(f"mapping.final_max_views must be >= 1, got {self.final_max_views}")
         for name in ("iterations", "iterations_first", "n_keyframes", "max_frames",
