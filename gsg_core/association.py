@@ -13,6 +13,14 @@ Pure functions on numpy arrays. The DynamicGSG rule:
 
 A missing or zero feature counts as the zero vector (s_sem = 1/2): association then rests on the
 mask overlap alone, which needs IoU >= (delta_sim - (1 - w_g)/2) / w_g (0.6 with the defaults).
+
+Extension pass (gsg, not in the paper; ``extend_overlap`` > 0): a detection left unmatched is
+fused into the object j (any rendered size, taken or not) whose rendered pixels overlap its mask
+by |mask ∩ R_j| / min(|mask|, |R_j|) >= extend_overlap, when s_sem >= ``extend_sim``; the largest
+overlap wins. This is the object seen again with parts the map does not have yet: at the image
+border, or first seen small, its rendered area is below delta_pix or its IoU with the now larger
+mask is low, and the paper's rule would start a duplicate object. Neighbouring objects with the
+same label (two pillows side by side) share only boundary pixels and stay apart.
 """
 
 from __future__ import annotations
@@ -40,6 +48,8 @@ class Association:
     """[n_detections, n_visible] mask IoU."""
     s_sem: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     """[n_detections, n_visible] feature similarity mapped to [0, 1]."""
+    extended: list[int] = field(default_factory=list)
+    """Detection indices matched by the extension pass (also in ``matches``)."""
 
 
 def visible_objects(
@@ -130,11 +140,14 @@ def associate(
     visible_pixels: int = 200,
     sim_threshold: float = 0.55,
     w_geo: float = 0.5,
+    extend_overlap: float = 0.0,
+    extend_sim: float = 0.9,
 ) -> Association:
     """Match detections (masks [n,H,W] bool, features [n,D]) to the map's objects.
 
     object_id_image: [H,W] the rendered dominant object id; object_features: id -> [D] feature of
-    every object of the map (only visible ones are candidates).
+    every object of the map (only visible ones are candidates of the paper's rule; the extension
+    pass, on when ``extend_overlap`` > 0, sees every rendered object).
     """
     ids, _ = visible_objects(object_id_image, visible_pixels)
     ids = np.array([i for i in ids if int(i) in object_features], dtype=np.int64)
@@ -148,5 +161,47 @@ def associate(
     out = Association(visible_ids=[int(i) for i in ids], scores=s, s_geo=s_geo, s_sem=s_sem)
     for i, j in greedy_assign(s, sim_threshold):
         out.matches[i] = int(ids[j])
+    unmatched = [i for i in range(len(masks)) if i not in out.matches]
+    if extend_overlap > 0 and unmatched:
+        for i, oid in extension_matches(masks, det_features, object_id_image, object_features,
+                                        unmatched, extend_overlap, extend_sim).items():  # fmt: skip
+            out.matches[i] = oid
+            out.extended.append(i)
     out.new = [i for i in range(len(masks)) if i not in out.matches]
+    return out
+
+
+def extension_matches(
+    masks: np.ndarray,
+    det_features: np.ndarray,
+    object_id_image: np.ndarray,
+    object_features: dict[int, np.ndarray],
+    rows: list[int],
+    min_overlap: float,
+    min_sim: float,
+) -> dict[int, int]:
+    """The extension pass (module docstring) for detections ``rows``: row -> object id."""
+    ids, counts = np.unique(object_id_image[object_id_image > 0], return_counts=True)
+    keep = [k for k, i in enumerate(ids) if int(i) in object_features]
+    ids, counts = ids[keep], counts[keep]
+    if len(ids) == 0:
+        return {}
+    feats = np.stack([np.asarray(object_features[int(i)], dtype=np.float64) for i in ids])
+    if det_features.shape[1] != feats.shape[1]:
+        return {}  # the paper's pass already raised for a real mismatch; nothing to extend
+    sem = (_normalise(det_features[rows]) @ _normalise(feats).T) / 2 + 0.5
+    out = {}
+    for r, i in enumerate(rows):
+        hit, inter = np.unique(object_id_image[masks[i]], return_counts=True)
+        area = int(masks[i].sum())
+        best, best_ov = -1, min_overlap
+        for h, c in zip(hit, inter, strict=True):
+            k = np.searchsorted(ids, h)
+            if h <= 0 or k >= len(ids) or ids[k] != h or sem[r, k] < min_sim:
+                continue
+            ov = c / max(min(area, int(counts[k])), 1)
+            if ov >= best_ov and (best < 0 or ov > best_ov):
+                best, best_ov = int(h), ov
+        if best >= 0:
+            out[i] = best
     return out

@@ -59,6 +59,12 @@ class MappingConfig:
     """delta_sim: a detection whose best association score is below this starts a new object."""
     w_geo: float = 0.5
     """Weight of the mask IoU in the association score (the semantic weight is 1 - w_geo)."""
+    extend_overlap: float = 0.5
+    """Extension pass (gsg_core.association; gsg, not in the paper; 0 = off): an unmatched
+    detection joins the object whose rendered pixels overlap its mask by this fraction of the
+    smaller of the two, if their s_sem >= ``extend_sim``."""
+    extend_sim: float = 0.9
+    """s_sem (feature cosine mapped to [0, 1]) the extension pass needs."""
     silhouette_threshold: float = 0.5
     """Pixels whose rendered silhouette is below this get new Gaussians."""
     depth_error_factor: float = 50.0
@@ -423,6 +429,7 @@ class Mapper:
         assoc = associate(
             masks, feats, rend["object_id"], {o.id: o.feature for o in st.objects},
             visible_pixels=cfg.visible_pixels, sim_threshold=cfg.sim_threshold, w_geo=cfg.w_geo,
+            extend_overlap=cfg.extend_overlap, extend_sim=cfg.extend_sim,
         )  # fmt: skip
         # 3. fusion
         det_ids = fuse_detections(dets, assoc, st.objects)

@@ -137,3 +137,32 @@ def test_w_geo_out_of_range_is_a_config_error() -> None:
 
     with pytest.raises(ConfigError, match="w_geo"):
         MappingConfig(w_geo=1.5)
+
+
+def test_extension_pass_joins_a_partly_mapped_object() -> None:
+    img, feats = two_object_view()
+    # a detection of object 9 (5 rendered pixels, not visible) that now covers rows 0..5 of the
+    # background gap: IoU 5/30, the paper's rule starts a new object; overlap with the smaller
+    # (object 9's 5 pixels) is 1.0
+    m = np.zeros((1, 20, 30), bool)
+    m[0, :6, 10:15] = True
+    f = np.array([[0.0, 0.0, 1.0]])
+    assert associate(m, f, img, feats, visible_pixels=10).new == [0]
+    a = associate(m, f, img, feats, visible_pixels=10, extend_overlap=0.5, extend_sim=0.9)
+    assert a.matches == {0: 9} and a.extended == [0] and a.new == []
+    # the same mask with object 4's feature: semantics disagree with object 9, no extension
+    a = associate(m, np.array([[1.0, 0.0, 0.0]]), img, feats, visible_pixels=10,
+                  extend_overlap=0.5, extend_sim=0.9)  # fmt: skip
+    assert a.new == [0] and a.extended == []
+
+
+def test_extension_pass_keeps_a_same_label_neighbour_apart() -> None:
+    img, feats = two_object_view()
+    feats[4] = feats[7].copy()  # objects 4 and 7 look alike (two pillows)
+    # a third instance in the background gap touching object 4's edge column only:
+    # IoU 20/260 gives s = 0.54 < 0.55, and the overlap 20 px / min(80, 200) = 0.25 < 0.5
+    m = np.zeros((1, 20, 30), bool)
+    m[:, :, 9:13] = True
+    a = associate(m, np.array([[0.0, 1.0, 0.0]]), img, feats, visible_pixels=10,
+                  extend_overlap=0.5, extend_sim=0.9)  # fmt: skip
+    assert a.new == [0] and a.matches == {}
