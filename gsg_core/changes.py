@@ -95,6 +95,10 @@ class UpdateConfig:
     fragment_distance: float = 0.15
     """gsg update: new objects of one label closer than this (m) are merged into one before the
     events are made (a small object that never reaches delta_pix pixels restarts every frame)."""
+    appeared_over_map: float = 0.5
+    """gsg run with detect_changes: a new object counts as appeared when the map already rendered
+    a surface (silhouette >= 0.5) over at least this fraction of its first mask; otherwise it is
+    only first seen."""
     min_appeared_observations: int = 2
     """A new object is reported as 'appeared' only when seen in at least this many frames."""
     judge_new_objects: bool = False
@@ -334,6 +338,26 @@ class Appearance:
     timestamp: float
     size: np.ndarray | None = None
     """Extent [3] of the object's box (bbox_max - bbox_min)."""
+
+
+def collect_appearances(
+    gaussians: Gaussians,
+    objects: ObjectTable,
+    born: dict[int, tuple[int, float]],
+    cfg: UpdateConfig,
+) -> list[Appearance]:
+    """Appearances of the objects in ``born`` (id -> (frame, timestamp) of their first frame) that
+    are still in the map, seen in at least ``min_appeared_observations`` frames and holding at
+    least ``min_object_gaussians`` Gaussians (smaller ones are fragments or noise)."""
+    out = []
+    for oid, (fi, ts) in sorted(born.items()):
+        if oid not in objects:
+            continue
+        o = objects[oid]
+        center, lo, hi, cnt = object_extents(gaussians, oid)
+        if o.n_obs >= cfg.min_appeared_observations and cnt >= cfg.min_object_gaussians:
+            out.append(Appearance(oid, o.label, center, o.feature.copy(), fi, ts, hi - lo))
+    return out
 
 
 SIZE_CLEARLY_DIFFERENT = float(np.log(2.0))

@@ -249,6 +249,9 @@ class FrameReport:
     n_optimised: int = 0
     """Gaussians that took part in the optimisation."""
     keyframes_used: list[int] = field(default_factory=list)
+    new_over_map: dict[int, float] = field(default_factory=dict)
+    """Objects started in this frame -> fraction of their mask where the map already rendered
+    something (silhouette >= threshold): near 1 for an object put where the map had a surface."""
     loss: float = float("nan")
     seconds: float = 0.0
     held_out: bool = False
@@ -455,6 +458,11 @@ class Mapper:
             [det_ids[i] for i in assoc.new], seeded.object_ids, st.objects, pixel_ids,
             rend["object_id"],
         )  # fmt: skip
+        sil_np = rend["silhouette"].numpy()
+        for i in assoc.new:
+            if det_ids[i] in st.objects and dets[i].mask.any():
+                covered = sil_np[dets[i].mask] >= cfg.silhouette_threshold
+                rep.new_over_map[det_ids[i]] = float(covered.mean())
         # 5. optimisation over the current frame and the chosen keyframes
         chosen = select_keyframes(st.keyframes, frame.depth, cam, pose, cfg.n_keyframes)
         views = [View(rgb, depth, pose_t, torch.from_numpy(instance_feature(pixel_ids)), cam)]
@@ -576,6 +584,8 @@ class RunResult:
     """frames_seen of the map this run resumed from (0 for a fresh run)."""
     refine_seconds: float = 0.0
     """Wall time of the final refinement pass (``final_iterations``), not in seconds_per_frame."""
+    change_events: dict[str, int] | None = None
+    """Events of ``update.detect_changes`` by type (None when it is off)."""
 
 
 def peak_rss_mb() -> float:
@@ -637,6 +647,63 @@ class PoseProvider:
         return pose
 
 
+class WithinRunChanges:
+    """Change detection inside ``gsg run`` (``update.detect_changes``): the room changes while
+    the camera looks elsewhere, within one long sequence.
+
+    Before each frame is mapped, the objects of the map are judged against it and confirmed
+    changes deleted (gsg_core.changes.ChangeDetector, as in ``gsg update``; the keyframes and
+    the final-pass views are cleared so old views do not resurrect them). An object started in
+    a frame where the map already rendered a surface over at least ``appeared_over_map`` of its
+    mask counts as appeared (it stands where the map saw something else); objects started on
+    unmapped space are just first seen. Disappearances and appearances of the same thing are
+    merged into 'moved' events, written to ``MAP/changes.jsonl`` after the map."""
+
+    def __init__(self, config: Any, renderer: Any) -> None:
+        from gsg_core.changes import ChangeDetector
+
+        self.cfg = config.update
+        self.detector = ChangeDetector(self.cfg, renderer, config.graph)
+        self.gone: list[Any] = []
+        self.born: dict[int, tuple[int, float]] = {}
+
+    def before_frame(self, frame: Frame, pose: np.ndarray, mapper: Mapper) -> None:
+        from gsg_core.tracking import frame_tensors
+
+        if len(mapper.state.gaussians) == 0:
+            return
+        rgb, depth = frame_tensors(frame)
+        fc = self.detector.step(frame.index, frame.timestamp, frame.camera, pose, rgb, depth,
+                                mapper.state, None, frozen_rows=mapper.n_frozen)  # fmt: skip
+        mapper.n_frozen -= fc.rows_deleted_before
+        if fc.deleted:
+            mapper.final_views.clear()
+            self.gone += fc.deleted
+            for d in fc.deleted:
+                log.info("frame %d: object %d (%s) gone", frame.index, d.object_id, d.label)
+
+    def after_frame(self, frame: Frame, rep: FrameReport) -> None:
+        for oid, frac in rep.new_over_map.items():
+            if frac >= self.cfg.appeared_over_map:
+                self.born.setdefault(oid, (frame.index, frame.timestamp))
+
+    def events(self, state: MapState) -> list[Any]:
+        from gsg_core.changes import collect_appearances, finalize_events
+
+        new = collect_appearances(state.gaussians, state.objects, self.born, self.cfg)
+        return finalize_events(self.gone, new, state.gaussians, state.objects, self.cfg)
+
+    def write(self, out: Path, events: list[Any]) -> None:
+        from gsg_core.changes import write_events
+        from gsg_core.registry import default_registry
+        from gsg_core.updater import CHANGES_FILE
+
+        write_events(out / CHANGES_FILE, events)
+        hook = default_registry().hook()
+        for e in events:
+            hook.gsg_change_event(event=e.to_json())
+
+
 def run_mapping(
     config: Any,
     out: str | Path,
@@ -693,6 +760,7 @@ def run_mapping(
         save_map(out, state.gaussians, state.objects, frames_seen=state.frames_seen, graph=graph,
                  config=plain_cfg, keyframes=state.keyframes, stats=stats())  # fmt: skip
 
+    changes = WithinRunChanges(config, comps.renderer) if config.update.detect_changes else None
     frames = iter(comps.source)
     if progress is not None:
         frames = progress(frames, total=total, desc="mapping")
@@ -707,8 +775,12 @@ def run_mapping(
             continue
         t0 = time.perf_counter()
         pose = poses(frame, state.gaussians)
+        if changes is not None:
+            changes.before_frame(frame, pose, mapper)
         dets = comps.perception(frame)
         rep = mapper.map_frame(frame, dets, pose)
+        if changes is not None:
+            changes.after_frame(frame, rep)
         seconds.append(time.perf_counter() - t0)
         counts.append(rep.n_gaussians)
         log.debug("frame %d: %d dets (%d matched, %d new), +%d -%d = %d Gaussians, loss %.4f, "
@@ -726,8 +798,11 @@ def run_mapping(
     refine_seconds = time.perf_counter() - t_refine
     log.info("final refinement: %d steps over %d views in %.1f s", cfg.final_iterations,
              len(mapper.final_views) or len(state.keyframes), refine_seconds)  # fmt: skip
+    events = changes.events(state) if changes is not None else None  # (moves relabel objects)
     graph, note = build_graph_dict(state, comps.llm, config.graph)
     save(graph)  # with config.yaml, as gsg_core.config.write_resolved writes it
+    if events is not None:
+        changes.write(out, events)
     by_label: dict[str, int] = {}
     for o in state.objects:
         by_label[o.label] = by_label.get(o.label, 0) + 1
@@ -739,6 +814,8 @@ def run_mapping(
         seconds_total=time.perf_counter() - t_start, peak_rss_mb=peak_rss_mb(),
         graph_built=graph is not None, graph_note=note, gaussian_counts=counts,
         resumed_from=resumed_from, refine_seconds=refine_seconds,
+        change_events=None if events is None else
+        {t: sum(e.type == t for e in events) for t in ("disappeared", "appeared", "moved")},
     )  # fmt: skip
 
 
@@ -771,4 +848,5 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "seconds_total": res.seconds_total, "peak_rss_mb": res.peak_rss_mb,
         "scene_graph": res.graph_built, "scene_graph_note": res.graph_note,
         "resumed_from_frame": res.resumed_from, "refine_seconds": res.refine_seconds,
+        "change_events": res.change_events,
     }  # fmt: skip

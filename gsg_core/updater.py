@@ -33,10 +33,10 @@ import numpy as np
 import torch
 
 from gsg_core.changes import (
-    Appearance,
     ChangeDetector,
     ChangeEvent,
     Disappearance,
+    collect_appearances,
     finalize_events,
     write_events,
 )
@@ -188,9 +188,10 @@ def run_update(
     )
     loaded_ids = set(state.objects.ids())
     first_new_id = state.objects.next_id
-    mapper = Mapper(
-        replace(config.mapping, depth_error_factor=ucfg.depth_error_factor), comps.renderer, state
-    )
+    # no final pass in an update (the loaded map is frozen): keep no views for one
+    mcfg = replace(config.mapping, depth_error_factor=ucfg.depth_error_factor,
+                   final_views="keyframes")  # fmt: skip
+    mapper = Mapper(mcfg, comps.renderer, state)
     mapper.n_frozen = len(state.gaussians)
     tracker = Tracker(comps.renderer, config.tracking)
     detector = ChangeDetector(
@@ -250,14 +251,7 @@ def run_update(
 
     # appearances: objects started during the update, still present, seen often enough
     born = merge_fragments(state, born, ucfg.fragment_distance)
-    new = []
-    for oid, (fi, ts) in sorted(born.items()):
-        if oid not in state.objects:
-            continue
-        o = state.objects[oid]
-        center, lo, hi, cnt = object_extents(state.gaussians, oid)
-        if o.n_obs >= ucfg.min_appeared_observations and cnt >= ucfg.min_object_gaussians:
-            new.append(Appearance(oid, o.label, center, o.feature.copy(), fi, ts, hi - lo))
+    new = collect_appearances(state.gaussians, state.objects, born, ucfg)
     events = finalize_events(gone, new, state.gaussians, state.objects, ucfg)
 
     # scene graph: classify the new objects, then add them (moved ones come back under their id)

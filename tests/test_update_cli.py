@@ -76,3 +76,33 @@ def test_update_of_a_missing_map_names_it(tmp_path, capsys):
     code = main(["update", str(tmp_path / "nomap"), "--out", str(tmp_path / "m2")])
     assert code == 1
     assert "nomap" in capsys.readouterr().err
+
+
+WITHIN = [*SCENE, "--set", "source.frames=8", "--set", "source.visit=both",
+          "--set", "source.disappear=2", "--set", "source.relocate=1",
+          "--set", "mapping.final_iterations=10"]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_run_detects_changes_within_one_sequence(tmp_path, capsys):
+    from gsg_core.mapper import resolve_run_config
+    from gsg_core.pipeline import build_one
+
+    m = tmp_path / "m"
+    args = ["-q", "run", *WITHIN, "--set", "update.detect_changes=true", "--out", str(m), "--json"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    events = read_events(m / "changes.jsonl")
+    assert sum(out["change_events"].values()) == len(events) >= 1
+    truth = build_one(resolve_run_config(None, WITHIN[1::2]), "source").ground_truth().changes
+    changed_labels = {c.label for c in truth if c.type in ("disappear", "relocate")}
+    saved = load_map(m)
+    for e in events:
+        assert (e["object_id"] in saved.objects.ids()) == (e["type"] != "disappeared")
+        if e["type"] in ("disappeared", "moved"):
+            assert e["label"] in changed_labels  # only objects the edits touched
+    assert any(e["type"] in ("disappeared", "moved") for e in events)
+    # the switch is off by default: no change file
+    m2 = tmp_path / "m2"
+    assert main(["-q", "run", *WITHIN, "--set", "source.visit=before", "--out", str(m2)]) == 0
+    assert not (m2 / "changes.jsonl").exists()

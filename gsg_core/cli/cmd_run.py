@@ -55,5 +55,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{res.n_gaussians} Gaussians, {res.n_objects} objects: {labels}")
     if not res.graph_built:
         print(res.graph_note)
+    if res.change_events is not None:
+        ev = ", ".join(f"{k} {v}" for k, v in res.change_events.items())
+        print(f"changes: {ev} (in {res.map_dir}/changes.jsonl)")
     print(f"map: {res.map_dir}")
     return 0
