@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 
 from gsg_core.cli.common import add_config_args, add_json_arg, emit_json
 from gsg_core.evaluation.retrieval import (
@@ -28,6 +29,8 @@ Example:
   gsg eval retrieval maps/demo --queries data/demo/queries.jsonl --gt data/demo/instances/objects.json --json
 """
 
+log = logging.getLogger(__name__)
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("map", help="map folder")
@@ -46,6 +49,10 @@ def run(args: argparse.Namespace) -> int:
     qmap = read_query_map(args.map, config.graph, llm)
     embedder = build_one(config, "embedder") if set(modes) - {"llm"} else None
     gt_match = None
+    if not args.gt and any(isinstance(t, int) for q in queries for t in q.targets):
+        # a gsg synth queries.jsonl names ground-truth ids: without --gt they score nonsense
+        log.warning("%s: integer targets are read as map object ids; pass --gt "
+                    "instances/objects.json if they are ground-truth ids", args.queries)  # fmt: skip
     if args.gt:
         gt = load_ground_truth(args.gt)
         gt_match = match_ground_truth(gt, qmap)
