@@ -206,3 +206,16 @@ def test_pose_provider_calls_the_tracker_for_odometry(renderer, monkeypatch) -> 
     provider(none, m.state.gaussians)
     guess = tracking.constant_velocity_guess(provider.history[:-1])
     np.testing.assert_allclose(calls[1][2], guess)
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "match"),
+    [("optimizer", "sgd", "mapping.optimizer must be"),
+     ("final_views", "some", "mapping.final_views must be"),
+     ("final_max_views", 0, "mapping.final_max_views must be >= 1")],
+)  # fmt: skip
+def test_new_mapping_options_are_checked(key, value, match) -> None:
+    from gsg_core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=match):
+        MappingConfig(**{key: value})
