@@ -470,10 +470,15 @@ def finalize_events(
     return events
 
 
+def events_jsonl(events: Iterable[ChangeEvent]) -> str:
+    """The text of ``changes.jsonl``: one JSON object per line."""
+    return "".join(json.dumps(e.to_json()) + "\n" for e in events)
+
+
 def write_events(path: str | Path, events: Iterable[ChangeEvent]) -> Path:
-    """Write ``changes.jsonl`` atomically: one JSON object per line."""
-    lines = [json.dumps(e.to_json()) for e in events]
-    return atomic_write_text(path, "".join(line + "\n" for line in lines))
+    """Write ``changes.jsonl`` atomically on its own (a map save passes it to
+    ``gsg_core.store.save_map(extra_files=...)`` instead, inside the map's swap)."""
+    return atomic_write_text(path, events_jsonl(events))
 
 
 def read_events(path: str | Path) -> list[dict]:

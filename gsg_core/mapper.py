@@ -657,7 +657,7 @@ class WithinRunChanges:
     a frame where the map already rendered a surface over at least ``appeared_over_map`` of its
     mask counts as appeared (it stands where the map saw something else); objects started on
     unmapped space are just first seen. Disappearances and appearances of the same thing are
-    merged into 'moved' events, written to ``MAP/changes.jsonl`` after the map."""
+    merged into 'moved' events, written to ``MAP/changes.jsonl`` in the map's atomic save."""
 
     def __init__(self, config: Any, renderer: Any) -> None:
         from gsg_core.changes import ChangeDetector
@@ -693,12 +693,17 @@ class WithinRunChanges:
         new = collect_appearances(state.gaussians, state.objects, self.born, self.cfg)
         return finalize_events(self.gone, new, state.gaussians, state.objects, self.cfg)
 
-    def write(self, out: Path, events: list[Any]) -> None:
-        from gsg_core.changes import write_events
-        from gsg_core.registry import default_registry
+    def files(self, events: list[Any]) -> dict[str, str]:
+        """``changes.jsonl`` for the map's save (``save_map(extra_files=...)``)."""
+        from gsg_core.changes import events_jsonl
         from gsg_core.updater import CHANGES_FILE
 
-        write_events(out / CHANGES_FILE, events)
+        return {CHANGES_FILE: events_jsonl(events)}
+
+    def announce(self, events: list[Any]) -> None:
+        """Call the ``gsg_change_event`` hook once per event (after the map is saved)."""
+        from gsg_core.registry import default_registry
+
         hook = default_registry().hook()
         for e in events:
             hook.gsg_change_event(event=e.to_json())
@@ -756,9 +761,10 @@ def run_mapping(
                 "seconds_per_frame": all_secs / n if n else None,
                 "n_keyframes": len(state.keyframes)}  # fmt: skip
 
-    def save(graph: dict | None) -> None:
+    def save(graph: dict | None, extra: dict[str, str] | None = None) -> None:
         save_map(out, state.gaussians, state.objects, frames_seen=state.frames_seen, graph=graph,
-                 config=plain_cfg, keyframes=state.keyframes, stats=stats())  # fmt: skip
+                 config=plain_cfg, keyframes=state.keyframes, stats=stats(),
+                 extra_files=extra)  # fmt: skip
 
     changes = WithinRunChanges(config, comps.renderer) if config.update.detect_changes else None
     frames = iter(comps.source)
@@ -800,9 +806,10 @@ def run_mapping(
              len(mapper.final_views) or len(state.keyframes), refine_seconds)  # fmt: skip
     events = changes.events(state) if changes is not None else None  # (moves relabel objects)
     graph, note = build_graph_dict(state, comps.llm, config.graph)
-    save(graph)  # with config.yaml, as gsg_core.config.write_resolved writes it
-    if events is not None:
-        changes.write(out, events)
+    # with config.yaml, as gsg_core.config.write_resolved writes it; changes.jsonl in the same swap
+    save(graph, None if changes is None else changes.files(events))
+    if changes is not None:
+        changes.announce(events)
     by_label: dict[str, int] = {}
     for o in state.objects:
         by_label[o.label] = by_label.get(o.label, 0) + 1

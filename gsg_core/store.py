@@ -127,13 +127,20 @@ def save_map(
     config: dict[str, Any] | None = None,
     keyframes: list[Keyframe] | None = None,
     stats: dict[str, Any] | None = None,
+    extra_files: dict[str, str] | None = None,
 ) -> Path:
     """Write map format v1 at ``path`` atomically (replacing an existing map there).
 
     ``config`` is the resolved run config as plain data (``config_to_dict``); its ``source``
-    section is copied into the manifest. Returns ``path``.
+    section is copied into the manifest. ``extra_files`` (file name -> text, e.g.
+    ``changes.jsonl``) go into the same directory swap, so they are never out of step with the
+    map. Returns ``path``.
     """
     path = Path(path)
+    reserved = {GAUSSIANS, OBJECTS, FEATURES, GRAPH, CONFIG, KEYFRAMES, MANIFEST}
+    for name in extra_files or {}:
+        if name in reserved or Path(name).name != name or name.startswith("."):
+            raise ValueError(f"save_map: extra file name {name!r} is not allowed")
     config = config or {}
     recs = object_records(gaussians, objects)
     feats = objects.feature_matrix()
@@ -163,6 +170,8 @@ def save_map(
         if keyframes:
             with open(tmp / KEYFRAMES, "wb") as f:
                 np.savez_compressed(f, **keyframes_to_arrays(keyframes))
+        for name, text in (extra_files or {}).items():
+            (tmp / name).write_text(text, encoding="utf-8")
         # the manifest last: a directory with a manifest is complete
         (tmp / MANIFEST).write_text(json.dumps(manifest.to_json(), indent=2, default=_json_default),
                                     encoding="utf-8")  # fmt: skip

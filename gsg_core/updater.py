@@ -37,8 +37,8 @@ from gsg_core.changes import (
     ChangeEvent,
     Disappearance,
     collect_appearances,
+    events_jsonl,
     finalize_events,
-    write_events,
 )
 from gsg_core.errors import SourceError
 from gsg_core.gaussians import PARAM_NAMES, Gaussians, object_extents
@@ -291,9 +291,8 @@ def run_update(
         config=config_to_dict(config),
         keyframes=state.keyframes,
         stats=stats,
+        extra_files={CHANGES_FILE: events_jsonl(events)},  # in the map's atomic swap
     )
-    # written right after the map's atomic directory swap, itself atomically (write beside, rename)
-    write_events(out / CHANGES_FILE, events)
     hook = default_registry().hook()
     for e in events:
         hook.gsg_change_event(event=e.to_json())

@@ -209,6 +209,24 @@ def test_crash_during_save_keeps_old_map(tmp_path: Path, monkeypatch: pytest.Mon
     assert [p.name for p in tmp_path.iterdir()] == ["m"]  # the half-built sibling is gone
 
 
+def test_extra_files_travel_with_the_map(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    gs, table = make_map()
+    m = tmp_path / "m"
+    store.save_map(m, gs, table, frames_seen=5, extra_files={"changes.jsonl": '{"a": 1}\n'})
+    assert (m / "changes.jsonl").read_text() == '{"a": 1}\n'
+    # a save that fails keeps the old map and its old changes file together
+    monkeypatch.setattr(store, "write_ply", lambda p, g: (_ for _ in ()).throw(OSError("full")))
+    with pytest.raises(OSError):
+        store.save_map(m, gs, table, frames_seen=9, extra_files={"changes.jsonl": "new\n"})
+    assert (m / "changes.jsonl").read_text() == '{"a": 1}\n'
+    monkeypatch.undo()
+    store.save_map(m, gs, table, frames_seen=9)  # a map saved without it has none
+    assert not (m / "changes.jsonl").exists()
+    for bad in ("gaussians.ply", "manifest.json", "../x", ".hidden"):
+        with pytest.raises(ValueError, match="not allowed"):
+            store.save_map(m, gs, table, frames_seen=9, extra_files={bad: ""})
+
+
 def test_crash_between_renames_is_recovered(tmp_path: Path) -> None:
     gs, table = make_map()
     m = tmp_path / "m"
