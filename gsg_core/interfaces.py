@@ -145,9 +145,7 @@ class QueryParser(Protocol):
 class ObjectChooser(Protocol):
     """Optional LLM ability (the paper's LLM retrieval): choose the objects a query means."""
 
-    def choose_objects(
-        self, query: str, objects: Sequence[ObjectSummary], top_k: int
-    ) -> list[int]:
+    def choose_objects(self, query: str, objects: Sequence[ObjectSummary], top_k: int) -> list[int]:
         """Ids of the best objects for ``query``, best first, at most ``top_k``, all from
         ``objects``. Raises LLMError when it cannot (e.g. the offline ``rules`` plugin)."""
         ...
