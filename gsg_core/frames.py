@@ -537,8 +537,10 @@ def inspect_source(source, sample: int = 5) -> dict:
     Indexed datasets are sampled evenly without reading every image; streams (mcap, cameras)
     read their first ``sample`` frames.
     """
+    from gsg_core.interfaces import source_length
+
     cam = source.camera
-    n = len(source)
+    n = source_length(source)
     info: dict = {
         "frames": n,
         "resolution": [cam.width, cam.height],

@@ -23,7 +23,8 @@ class FrameSource(Protocol):
         ...
 
     def __len__(self) -> int:
-        """Number of frames, or -1 for a live stream of unknown length."""
+        """Number of frames, or -1 for a live stream of unknown length (so call
+        :func:`source_length`, not ``len()``, which rejects -1)."""
         ...
 
     @property
@@ -149,3 +150,12 @@ class ObjectChooser(Protocol):
         """Ids of the best objects for ``query``, best first, at most ``top_k``, all from
         ``objects``. Raises LLMError when it cannot (e.g. the offline ``rules`` plugin)."""
         ...
+
+
+def source_length(source: object) -> int | None:
+    """Frames of a frame source, or None for a live stream of unknown length.
+
+    ``len()`` raises ValueError on a negative ``__len__``, which the protocol allows for live
+    streams; this calls ``__len__`` itself."""
+    n = type(source).__len__(source)  # type: ignore[attr-defined]
+    return None if n < 0 else int(n)

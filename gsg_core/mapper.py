@@ -39,6 +39,7 @@ from gsg_core.densify import (
 )
 from gsg_core.errors import ConfigError, SourceError
 from gsg_core.gaussians import PARAM_NAMES, Gaussians, ObjectTable
+from gsg_core.interfaces import source_length
 from gsg_core.keyframes import Keyframe, select_keyframes
 from gsg_core.losses import LossTerms, mapping_loss
 from gsg_core.masks import MaskCleanConfig, clean_detections
@@ -749,8 +750,8 @@ def run_mapping(
     seconds: list[float] = []
     counts: list[int] = []
     held_out = sum(is_held_out(i, cfg.holdout_every) for i in range(state.frames_seen))
-    total = len(comps.source)
-    if cfg.max_frames and (total < 0 or total > cfg.max_frames):
+    total = source_length(comps.source)
+    if cfg.max_frames and (total is None or total > cfg.max_frames):
         total = cfg.max_frames
     prev_stats = saved.manifest.stats if resume is not None else {}
 

@@ -43,6 +43,7 @@ from gsg_core.changes import (
 from gsg_core.errors import SourceError
 from gsg_core.gaussians import PARAM_NAMES, Gaussians, object_extents
 from gsg_core.geometry import ate_rmse
+from gsg_core.interfaces import source_length
 from gsg_core.registry import default_registry
 from gsg_core.tracking import Tracker, frame_tensors
 
@@ -205,7 +206,7 @@ def run_update(
     src_poses, gt_poses, used_poses, secs = [], [], [], []
     frames = iter(comps.source)
     if progress is not None:
-        frames = progress(frames, total=len(comps.source), desc="updating")
+        frames = progress(frames, total=source_length(comps.source), desc="updating")
     n = 0
     for frame in frames:
         if config.mapping.max_frames and n >= config.mapping.max_frames:

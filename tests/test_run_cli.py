@@ -193,3 +193,38 @@ def test_run_prints_a_summary(tmp_path: Path, capsys) -> None:
     text = capsys.readouterr().out
     assert "mapped 2 frames" in text and "s/frame" in text and "Gaussians" in text
     assert f"map: {out}" in text
+
+
+class _LiveStream:
+    """A frame source of unknown length (``__len__`` -1, as a live camera reports)."""
+
+    def __init__(self, frames) -> None:
+        self._frames = frames
+
+    def __len__(self) -> int:
+        return -1
+
+    def __iter__(self):
+        return iter(self._frames)
+
+    @property
+    def camera(self):
+        return self._frames[0].camera
+
+
+def test_a_live_stream_of_unknown_length_maps(tmp_path) -> None:
+    import mapping_scene as ms
+
+    from gsg_core.interfaces import source_length
+    from gsg_core.mapper import resolve_run_config, run_mapping
+    from gsg_core.pipeline import build
+
+    frames = ms.frames(2, 32, 24)
+    live = _LiveStream(frames)
+    assert source_length(live) is None and source_length(frames) == 2
+    config = resolve_run_config(None, ["detector.type=none", "mapping.final_iterations=2",
+                                       "mapping.iterations_first=2", "mapping.iterations=1"])  # fmt: skip
+    comps = build(config, source=False)
+    comps.source = live
+    res = run_mapping(config, tmp_path / "m", components=comps, progress=lambda it, **kw: it)
+    assert res.frames_mapped == 2
