@@ -44,7 +44,7 @@ from gsg_core.keyframes import Keyframe, select_keyframes
 from gsg_core.losses import LossTerms, mapping_loss
 from gsg_core.masks import MaskCleanConfig, clean_detections
 from gsg_core.optim import SelectiveAdam
-from gsg_core.types import Camera, Detection, Frame, PoseSource
+from gsg_core.types import Camera, Detection, Frame
 
 log = logging.getLogger(__name__)
 
@@ -608,46 +608,6 @@ def build_graph_dict(state: MapState, llm: Any, graph_cfg: Any) -> tuple[dict | 
     return graph_to_dict(g), ""
 
 
-class PoseProvider:
-    """The pose each frame is mapped at: the source's pose when it is ground truth, otherwise the
-    tracker's refinement (gsg_core.tracking.refine_pose) of the source's pose, or of a
-    constant-velocity guess when the source has none."""
-
-    def __init__(self, tracking_cfg: Any, renderer: Any) -> None:
-        self.cfg = tracking_cfg
-        self.renderer = renderer
-        self.history: list[np.ndarray] = []
-        self.prev_source: np.ndarray | None = None
-
-    def __call__(self, frame: Frame, gaussians: Gaussians) -> np.ndarray:
-        needs = frame.pose_source in (PoseSource.ODOMETRY, PoseSource.NONE) or frame.pose is None
-        init = frame.pose
-        if (
-            needs
-            and getattr(self.cfg, "odometry_init", "source") == "relative"
-            and (frame.pose is not None and self.prev_source is not None and self.history)
-        ):
-            init = self.history[-1] @ np.linalg.inv(self.prev_source) @ frame.pose
-        if init is None:
-            from gsg_core.tracking import constant_velocity_guess
-
-            init = constant_velocity_guess(self.history) if self.history else np.eye(4)
-        pose = np.asarray(init, dtype=np.float64)
-        if needs and self.cfg.enabled and len(gaussians) > 0:
-            from gsg_core.tracking import frame_tensors, refine_pose
-
-            rgb, depth = frame_tensors(frame)
-            pose = refine_pose(
-                self.renderer, gaussians, frame.camera, rgb, depth, pose, self.cfg
-            ).pose
-        elif needs and frame.pose is None and len(gaussians) > 0:
-            raise SourceError(f"frame {frame.index}: the source gives no pose and tracking is "
-                              "disabled (set tracking.enabled=true)")  # fmt: skip
-        self.prev_source = frame.pose
-        self.history.append(pose)
-        return pose
-
-
 class WithinRunChanges:
     """Change detection inside ``gsg run`` (``update.detect_changes``): the room changes while
     the camera looks elsewhere, within one long sequence.
@@ -744,7 +704,9 @@ def run_mapping(
     resumed_from = state.frames_seen
     resumed_mapped = state.frames_mapped
     mapper = Mapper(cfg, comps.renderer, state)
-    poses = PoseProvider(config.tracking, comps.renderer)
+    from gsg_core.tracking import Tracker
+
+    tracker = Tracker(comps.renderer, config.tracking)
     plain_cfg = config_to_dict(config)
     hook = default_registry().hook()
     seconds: list[float] = []
@@ -781,7 +743,7 @@ def run_mapping(
             held_out += 1
             continue
         t0 = time.perf_counter()
-        pose = poses(frame, state.gaussians)
+        pose = tracker.track(frame, state.gaussians)
         if changes is not None:
             changes.before_frame(frame, pose, mapper)
         dets = comps.perception(frame)

@@ -66,7 +66,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from gsg_core.errors import ShapeError
+from gsg_core.errors import ShapeError, SourceError
 from gsg_core.gaussians import Gaussians
 from gsg_core.geometry import invert_pose_np, se3_exp, so3_log_np
 from gsg_core.types import Camera, Frame, PoseSource
@@ -469,6 +469,9 @@ class Tracker:
     ) -> np.ndarray:
         """The pose to map ``frame`` with: refined unless the source is ground truth, tracking is
         disabled, or the map is empty. Records it for the next frame's guess."""
+        if frame.pose is None and not self.cfg.enabled and self.refined:
+            raise SourceError(f"frame {frame.index}: the source gives no pose and tracking is "
+                              "disabled (set tracking.enabled=true)")  # fmt: skip
         init = self.initial_pose(frame)
         refine = (
             self.cfg.enabled and frame.pose_source != PoseSource.GROUND_TRUTH and len(gaussians) > 0

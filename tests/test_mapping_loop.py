@@ -110,10 +110,16 @@ def test_pruning_removes_transparent_and_huge(renderer) -> None:
 def test_duplicate_detection_without_new_geometry_is_dropped(renderer) -> None:
     f = ms.frames(1, W, H)[0]
     det = ms.OracleDetector()
-    m = Mapper(small_cfg(visible_pixels=10_000), renderer)  # nothing is ever "visible"
+    # nothing is ever "visible" (and no extension pass): the paper's rule alone
+    m = Mapper(small_cfg(visible_pixels=10_000, extend_overlap=0.0), renderer)
     m.map_frame(f, det(f), f.pose)
     rep = m.map_frame(f, det(f), f.pose)  # same view again: no association, no new pixels
     assert rep.n_matched == 0 and rep.n_new_objects == 0 and len(m.state.objects) == 2
+    # with the extension pass the same detections join their objects
+    m = Mapper(small_cfg(visible_pixels=10_000), renderer)
+    m.map_frame(f, det(f), f.pose)
+    rep = m.map_frame(f, det(f), f.pose)
+    assert rep.n_matched == 2 and rep.n_new_objects == 0 and len(m.state.objects) == 2
 
 
 def test_final_refinement_lowers_the_keyframe_loss(renderer) -> None:
@@ -169,12 +175,12 @@ def test_holdout_rule() -> None:
     assert not any(is_held_out(i, 0) for i in range(10))
 
 
-def test_pose_provider_calls_the_tracker_for_odometry(renderer, monkeypatch) -> None:
+def test_run_poses_come_from_the_tracker(renderer, monkeypatch) -> None:
     import dataclasses
 
     import gsg_core.tracking as tracking
-    from gsg_core.mapper import PoseProvider
-    from gsg_core.tracking import TrackingConfig
+    from gsg_core.errors import SourceError
+    from gsg_core.tracking import Tracker, TrackingConfig
     from gsg_core.types import PoseSource
 
     frames = ms.frames(4, W, H)
@@ -193,19 +199,24 @@ def test_pose_provider_calls_the_tracker_for_odometry(renderer, monkeypatch) -> 
         return Result(out)
 
     monkeypatch.setattr(tracking, "refine_pose", fake_refine)
-    provider = PoseProvider(TrackingConfig(), renderer)
+    tracker = Tracker(renderer, TrackingConfig())
     gt = frames[1]
-    assert np.array_equal(provider(gt, m.state.gaussians), gt.pose) and not calls  # used as given
+    assert np.array_equal(tracker.track(gt, m.state.gaussians), gt.pose) and not calls  # as given
     odo = dataclasses.replace(frames[2], pose_source=PoseSource.ODOMETRY)
-    got = provider(odo, m.state.gaussians)
+    got = tracker.track(odo, m.state.gaussians)
     assert len(calls) == 1 and np.array_equal(calls[0][2], frames[2].pose)
     assert calls[0][0] is renderer and calls[0][1] == len(m.state.gaussians)
     assert calls[0][3] == (H, W, 3) and got[0, 3] == frames[2].pose[0, 3] + 1.0
     # no pose at all: a constant-velocity guess from the poses so far, then refined
     none = dataclasses.replace(frames[3], pose=None, pose_source=PoseSource.NONE)
-    provider(none, m.state.gaussians)
-    guess = tracking.constant_velocity_guess(provider.history[:-1])
+    tracker.track(none, m.state.gaussians)
+    guess = tracking.constant_velocity_guess(tracker.refined[:-1])
     np.testing.assert_allclose(calls[1][2], guess)
+    # no pose and tracking off: a clear error naming the frame, not a guessed pose
+    off = Tracker(renderer, TrackingConfig(enabled=False))
+    off.track(frames[0], m.state.gaussians)
+    with pytest.raises(SourceError, match="frame 3: the source gives no pose"):
+        off.track(none, m.state.gaussians)
 
 
 @pytest.mark.parametrize(
