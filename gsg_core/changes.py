@@ -52,7 +52,7 @@ import torch.nn.functional as F
 
 from gsg_core.atomic import atomic_write_text
 from gsg_core.errors import ShapeError
-from gsg_core.gaussians import Gaussians, ObjectTable, object_extents
+from gsg_core.gaussians import Gaussians, ObjectTable, object_color, object_extents
 from gsg_core.metrics import ssim
 
 
@@ -92,6 +92,10 @@ class UpdateConfig:
     """Objects with fewer Gaussians are not judged (too small to compare reliably)."""
     moved_feature_similarity: float = 0.9
     """Disappeared + appeared objects with the same label and feature cosine >= this = 'moved'."""
+    moved_max_chroma: float = 0.08
+    """Disappeared + appeared objects whose mean-colour chromaticities rgb/(r+g+b) differ by more
+    than this (L2) are two objects, not one moved (gsg; 0 = off): with label-only features every
+    object of one label looks the same, so a removed book and a newly placed one were merged."""
     fragment_distance: float = 0.15
     """gsg update: new objects of one label closer than this (m) are merged into one before the
     events are made (a small object that never reaches delta_pix pixels restarts every frame)."""
@@ -324,6 +328,8 @@ class Disappearance:
     timestamp: float
     size: np.ndarray | None = None
     """Extent [3] of the object's box (bbox_max - bbox_min), for telling same-looking objects apart."""
+    color: np.ndarray | None = None
+    """Opacity-weighted mean colour [3] of its Gaussians (gsg_core.gaussians.object_color)."""
 
 
 @dataclass
@@ -338,6 +344,8 @@ class Appearance:
     timestamp: float
     size: np.ndarray | None = None
     """Extent [3] of the object's box (bbox_max - bbox_min)."""
+    color: np.ndarray | None = None
+    """Opacity-weighted mean colour [3] of its Gaussians."""
 
 
 def collect_appearances(
@@ -356,7 +364,8 @@ def collect_appearances(
         o = objects[oid]
         center, lo, hi, cnt = object_extents(gaussians, oid)
         if o.n_obs >= cfg.min_appeared_observations and cnt >= cfg.min_object_gaussians:
-            out.append(Appearance(oid, o.label, center, o.feature.copy(), fi, ts, hi - lo))
+            out.append(Appearance(oid, o.label, center, o.feature.copy(), fi, ts, hi - lo,
+                                  object_color(gaussians, oid)))  # fmt: skip
     return out
 
 
@@ -374,6 +383,18 @@ def size_difference(a: np.ndarray | None, b: np.ndarray | None) -> float:
     return float(np.mean(np.abs(np.log(sa / sb))))
 
 
+def chroma_distance(a: np.ndarray | None, b: np.ndarray | None) -> float:
+    """L2 distance of the chromaticities rgb / (r + g + b) of two mean colours [3]; 0 when
+    either is unknown or black. Brightness changes with the lighting of a new place; the
+    chromaticity of an object's colour stays."""
+    if a is None or b is None:
+        return 0.0
+    sa, sb = float(np.sum(a)), float(np.sum(b))
+    if sa <= 1e-6 or sb <= 1e-6:
+        return 0.0
+    return float(np.linalg.norm(np.asarray(a) / sa - np.asarray(b) / sb))
+
+
 def _cos(a: np.ndarray, b: np.ndarray) -> float:
     na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
     if na == 0 or nb == 0:
@@ -382,14 +403,19 @@ def _cos(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def merge_moves(
-    gone: list[Disappearance], new: list[Appearance], min_similarity: float
+    gone: list[Disappearance],
+    new: list[Appearance],
+    min_similarity: float,
+    max_chroma: float = 0.0,
 ) -> tuple[list[tuple[Disappearance, Appearance]], list[Disappearance], list[Appearance]]:
-    """Pair disappearances with appearances of the same label and feature cosine >= threshold.
+    """Pair disappearances with appearances of the same label and feature cosine >= threshold
+    (and, with ``max_chroma`` > 0, mean-colour chromaticities within that distance:
+    :func:`chroma_distance`; a moved object keeps its colour).
 
     Greedy by highest cosine (to 3 decimals); among equals a pair whose box sizes clearly differ
     (:func:`size_difference` above ``SIZE_CLEARLY_DIFFERENT``: a moved object keeps its size, while
     label-only features make all objects of one label identical) ranks after those of similar
-    size, then the shorter distance between the centres decides. Only a clear difference counts:
+    size, then the closer chromaticity (to 0.01), then the shorter distance between the centres. Only a clear difference counts:
     boxes of partly seen objects are noisy, and ranking by the raw size difference cross-paired two
     same-size laptops on benchmark scene 0. Each side is used once. Returns (pairs, unpaired
     disappearances, unpaired appearances).
@@ -400,10 +426,11 @@ def merge_moves(
             if g.label != a.label:
                 continue
             s = _cos(g.feature, a.feature)
-            if s >= min_similarity:
+            chroma = chroma_distance(g.color, a.color)
+            if s >= min_similarity and (max_chroma <= 0 or chroma <= max_chroma):
                 dist = float(np.linalg.norm(np.asarray(g.center) - np.asarray(a.center)))
                 clearly_other = size_difference(g.size, a.size) > SIZE_CLEARLY_DIFFERENT
-                cands.append((-round(s, 3), clearly_other, dist, i, j))
+                cands.append((-round(s, 3), clearly_other, round(chroma, 2), dist, i, j))
     cands.sort()
     used_g, used_a, pairs = set(), set(), []
     for *_, i, j in cands:
@@ -436,7 +463,8 @@ def finalize_events(
     The 'moved' event carries the frame/timestamp of whichever of the two happened later.
     Events are sorted by frame, then type, then id.
     """
-    pairs, lone_gone, lone_new = merge_moves(gone, new, cfg.moved_feature_similarity)
+    pairs, lone_gone, lone_new = merge_moves(gone, new, cfg.moved_feature_similarity,
+                                             cfg.moved_max_chroma)  # fmt: skip
     events: list[ChangeEvent] = []
     for g, a in pairs:
         relabel_object(gaussians, objects, a.object_id, g.object_id)
@@ -617,9 +645,8 @@ class ChangeDetector:
             o = state.objects[oid]
             center, lo, hi, _ = object_extents(state.gaussians, oid)
             gone.append(
-                Disappearance(
-                    oid, o.label, center, o.feature.copy(), frame_index, timestamp, hi - lo
-                )
+                Disappearance(oid, o.label, center, o.feature.copy(), frame_index, timestamp,
+                              hi - lo, object_color(state.gaussians, oid))  # fmt: skip
             )
             self.log.forget(oid)
         ids_t = torch.tensor(ids, dtype=state.gaussians.object_ids.dtype)

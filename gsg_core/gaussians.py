@@ -175,6 +175,16 @@ class ObjectTable:
         return np.stack([self.objects[i].feature for i in ids]).astype(np.float32)
 
 
+def object_color(gaussians: Gaussians, obj_id: int) -> np.ndarray | None:
+    """Opacity-weighted mean colour [3] of one object's Gaussians (None when it has none)."""
+    sel = gaussians.object_ids == obj_id
+    if not bool(sel.any()):
+        return None
+    w = gaussians.opacities[sel].detach().cpu().double().numpy()
+    c = gaussians.colors[sel].detach().cpu().double().clamp(0, 1).numpy()
+    return (c * w[:, None]).sum(0) / max(float(w.sum()), 1e-12)
+
+
 def object_extents(
     gaussians: Gaussians, obj_id: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:

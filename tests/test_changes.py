@@ -17,6 +17,7 @@ from gsg_core.changes import (
     EvidenceLog,
     ObjectEvidence,
     UpdateConfig,
+    chroma_distance,
     delete_objects,
     erode,
     finalize_events,
@@ -247,6 +248,25 @@ def test_merge_moves_identical_features_prefers_the_same_size():
     assert size_difference(big, big[::-1]) == 0.0
     assert abs(size_difference(big, 2 * big) - np.log(2)) < 1e-12
     assert size_difference(None, big) == 0.0
+
+
+def test_merge_moves_uses_the_colour_of_same_label_objects():
+    f = np.array([1.0, 0.0])  # label-only features
+    green, blue = np.array([0.31, 0.41, 0.29]), np.array([0.40, 0.28, 0.63])
+    gone = [Disappearance(1, "box", np.zeros(3), f, 3, 0.3, color=green),
+            Disappearance(2, "book", np.zeros(3), f, 3, 0.3, color=green)]  # fmt: skip
+    new = [  # a reddish box next to where box 1 was, box 1 itself (darker: new lighting) far away
+        Appearance(8, "box", np.array([0.1, 0, 0]), f, 5, 0.5, color=np.array([0.51, 0.41, 0.29])),
+        Appearance(7, "box", np.array([3.0, 0, 0]), f, 6, 0.6, color=green * 0.8),
+        Appearance(9, "book", np.zeros(3), f, 6, 0.6, color=blue),  # another book, not book 2
+    ]
+    pairs, lone_g, lone_a = merge_moves(gone, new, 0.9, max_chroma=0.08)
+    assert [(p[0].object_id, p[1].object_id) for p in pairs] == [(1, 7)]
+    assert [d.object_id for d in lone_g] == [2] and sorted(a.object_id for a in lone_a) == [8, 9]
+    assert chroma_distance(green, green * 0.5) < 1e-12 and chroma_distance(None, green) == 0.0
+    # without the colour rule the nearer box and the other book are taken
+    pairs, _, _ = merge_moves(gone, new, 0.9)
+    assert sorted((p[0].object_id, p[1].object_id) for p in pairs) == [(1, 7), (2, 9)]
 
 
 def test_merge_moves_noisy_sizes_of_one_size_fall_back_to_distance():
