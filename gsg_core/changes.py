@@ -88,8 +88,12 @@ class UpdateConfig:
     evidence_frames: int = 2
     """Delete an object after this many frames voted 'changed' since its last 'present' vote (2:
     small objects are judged in only 2-5 frames of a short visit; see docs/dynamic.md)."""
+    min_judged_gaussians: int = 10
+    """Objects with fewer Gaussians are not judged (specks; ``min_pixels`` comparable pixels is
+    what makes a verdict reliable: at 160x120, 2 of the 8 changes of benchmark scene 4 were small
+    objects of 18-19 Gaussians that a limit of 20 never judged)."""
     min_object_gaussians: int = 20
-    """Objects with fewer Gaussians are not judged (too small to compare reliably)."""
+    """A new object needs at least this many Gaussians to be reported as appeared."""
     moved_feature_similarity: float = 0.9
     """Disappeared + appeared objects with the same label and feature cosine >= this = 'moved'."""
     moved_max_chroma: float = 0.08
@@ -594,7 +598,7 @@ class ChangeDetector:
                     continue
                 if self.judge_ids is not None and not self.judge_ids(oid):
                     continue
-                if int(counts[oid]) < cfg.min_object_gaussians:
+                if int(counts[oid]) < cfg.min_judged_gaussians:
                     continue
                 alone = self.renderer.render(
                     g,
