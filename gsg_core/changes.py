@@ -40,6 +40,7 @@ Per frame, with the pose refined and the map rendered at it:
 from __future__ import annotations
 
 import json
+import logging
 import math
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field
@@ -54,6 +55,11 @@ from gsg_core.atomic import atomic_write_text
 from gsg_core.errors import ShapeError
 from gsg_core.gaussians import Gaussians, ObjectTable, object_color, object_extents
 from gsg_core.metrics import ssim
+
+log = logging.getLogger(__name__)
+
+CHANGES_FILE = "changes.jsonl"
+"""The events file inside a map folder."""
 
 
 @dataclass
@@ -507,6 +513,21 @@ def events_jsonl(events: Iterable[ChangeEvent]) -> str:
     return "".join(json.dumps(e.to_json()) + "\n" for e in events)
 
 
+def changes_files(events: Iterable[ChangeEvent]) -> dict[str, str]:
+    """``{CHANGES_FILE: text}`` for ``gsg_core.store.save_map(extra_files=...)``, so the events
+    are saved inside the map's atomic swap."""
+    return {CHANGES_FILE: events_jsonl(events)}
+
+
+def announce_events(events: Iterable[ChangeEvent]) -> None:
+    """Call the ``gsg_change_event`` hook once per event (after the map is saved)."""
+    from gsg_core.registry import default_registry
+
+    hook = default_registry().hook()
+    for e in events:
+        hook.gsg_change_event(event=e.to_json())
+
+
 def write_events(path: str | Path, events: Iterable[ChangeEvent]) -> Path:
     """Write ``changes.jsonl`` atomically on its own (a map save passes it to
     ``gsg_core.store.save_map(extra_files=...)`` instead, inside the map's swap)."""
@@ -626,6 +647,21 @@ class ChangeDetector:
                 confirmed, frame_index, timestamp, state, graph, frozen_rows
             )
         return out
+
+    def step_mapper(self, frame, pose: np.ndarray, rgb: torch.Tensor, depth: torch.Tensor,
+                    mapper, graph=None) -> FrameChanges:  # fmt: skip
+        """:meth:`step` on a ``gsg_core.mapper.Mapper``'s state for one frame, keeping the mapper
+        in step: its frozen rows (``n_frozen``) lose the deleted ones before them, and its
+        final-pass views are cleared when anything was deleted (old views must not resurrect
+        it). Logs each deletion."""
+        fc = self.step(frame.index, frame.timestamp, frame.camera, pose, rgb, depth, mapper.state,
+                       graph, frozen_rows=mapper.n_frozen)  # fmt: skip
+        mapper.n_frozen -= fc.rows_deleted_before
+        if fc.deleted:
+            mapper.final_views.clear()
+        for d in fc.deleted:
+            log.info("frame %d: object %d (%s) gone", frame.index, d.object_id, d.label)
+        return fc
 
     def _delete(self, ids, frame_index, timestamp, state, graph, frozen_rows):
         from gsg_core import scene_graph as sg

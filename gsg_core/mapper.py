@@ -29,6 +29,13 @@ import numpy as np
 import torch
 
 from gsg_core.association import Association, associate
+from gsg_core.changes import (
+    ChangeDetector,
+    announce_events,
+    changes_files,
+    collect_appearances,
+    finalize_events,
+)
 from gsg_core.codebook import instance_feature
 from gsg_core.densify import (
     coarse_detail_mask,
@@ -621,8 +628,6 @@ class WithinRunChanges:
     merged into 'moved' events, written to ``MAP/changes.jsonl`` in the map's atomic save."""
 
     def __init__(self, config: Any, renderer: Any) -> None:
-        from gsg_core.changes import ChangeDetector
-
         self.cfg = config.update
         self.detector = ChangeDetector(self.cfg, renderer, config.graph)
         self.gone: list[Any] = []
@@ -634,14 +639,7 @@ class WithinRunChanges:
         if len(mapper.state.gaussians) == 0:
             return
         rgb, depth = frame_tensors(frame)
-        fc = self.detector.step(frame.index, frame.timestamp, frame.camera, pose, rgb, depth,
-                                mapper.state, None, frozen_rows=mapper.n_frozen)  # fmt: skip
-        mapper.n_frozen -= fc.rows_deleted_before
-        if fc.deleted:
-            mapper.final_views.clear()
-            self.gone += fc.deleted
-            for d in fc.deleted:
-                log.info("frame %d: object %d (%s) gone", frame.index, d.object_id, d.label)
+        self.gone += self.detector.step_mapper(frame, pose, rgb, depth, mapper).deleted
 
     def after_frame(self, frame: Frame, rep: FrameReport) -> None:
         for oid, frac in rep.new_over_map.items():
@@ -649,25 +647,8 @@ class WithinRunChanges:
                 self.born.setdefault(oid, (frame.index, frame.timestamp))
 
     def events(self, state: MapState) -> list[Any]:
-        from gsg_core.changes import collect_appearances, finalize_events
-
         new = collect_appearances(state.gaussians, state.objects, self.born, self.cfg)
         return finalize_events(self.gone, new, state.gaussians, state.objects, self.cfg)
-
-    def files(self, events: list[Any]) -> dict[str, str]:
-        """``changes.jsonl`` for the map's save (``save_map(extra_files=...)``)."""
-        from gsg_core.changes import events_jsonl
-        from gsg_core.updater import CHANGES_FILE
-
-        return {CHANGES_FILE: events_jsonl(events)}
-
-    def announce(self, events: list[Any]) -> None:
-        """Call the ``gsg_change_event`` hook once per event (after the map is saved)."""
-        from gsg_core.registry import default_registry
-
-        hook = default_registry().hook()
-        for e in events:
-            hook.gsg_change_event(event=e.to_json())
 
 
 def run_mapping(
@@ -770,9 +751,9 @@ def run_mapping(
     events = changes.events(state) if changes is not None else None  # (moves relabel objects)
     graph, note = build_graph_dict(state, comps.llm, config.graph)
     # with config.yaml, as gsg_core.config.write_resolved writes it; changes.jsonl in the same swap
-    save(graph, None if changes is None else changes.files(events))
-    if changes is not None:
-        changes.announce(events)
+    save(graph, None if events is None else changes_files(events))
+    if events is not None:
+        announce_events(events)
     by_label: dict[str, int] = {}
     for o in state.objects:
         by_label[o.label] = by_label.get(o.label, 0) + 1

@@ -33,23 +33,23 @@ import numpy as np
 import torch
 
 from gsg_core.changes import (
+    CHANGES_FILE,  # noqa: F401  (re-exported: the events file's name)
     ChangeDetector,
     ChangeEvent,
     Disappearance,
+    announce_events,
+    changes_files,
     collect_appearances,
-    events_jsonl,
     finalize_events,
 )
 from gsg_core.errors import SourceError
 from gsg_core.gaussians import PARAM_NAMES, Gaussians, object_extents
 from gsg_core.geometry import ate_rmse
 from gsg_core.interfaces import source_length
-from gsg_core.registry import default_registry
 from gsg_core.tracking import Tracker, frame_tensors
 
 log = logging.getLogger(__name__)
 
-CHANGES_FILE = "changes.jsonl"
 
 
 @dataclass
@@ -220,21 +220,7 @@ def run_update(
             or frame.pose_source.value == "ground_truth"
         )
         if refined_ok:
-            fc = detector.step(
-                frame.index,
-                frame.timestamp,
-                frame.camera,
-                pose,
-                rgb,
-                depth,
-                state,
-                graph,
-                frozen_rows=mapper.n_frozen,
-            )
-            mapper.n_frozen -= fc.rows_deleted_before
-            gone += fc.deleted
-            for d in fc.deleted:
-                log.info("frame %d: object %d (%s) gone", frame.index, d.object_id, d.label)
+            gone += detector.step_mapper(frame, pose, rgb, depth, mapper, graph).deleted
         dets = comps.perception(frame)
         mapper.map_frame(frame, dets, pose)
         for oid in state.objects.ids():
@@ -292,11 +278,9 @@ def run_update(
         config=config_to_dict(config),
         keyframes=state.keyframes,
         stats=stats,
-        extra_files={CHANGES_FILE: events_jsonl(events)},  # in the map's atomic swap
+        extra_files=changes_files(events),  # in the map's atomic swap
     )
-    hook = default_registry().hook()
-    for e in events:
-        hook.gsg_change_event(event=e.to_json())
+    announce_events(events)
 
     def ate(a: list, b: list) -> float | None:
         return ate_rmse(np.stack(a), np.stack(b)) if a and len(a) == len(b) == n else None
