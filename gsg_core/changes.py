@@ -685,8 +685,16 @@ class ChangeDetector:
             o = state.objects[oid]
             center, lo, hi, _ = object_extents(state.gaussians, oid)
             gone.append(
-                Disappearance(oid, o.label, center, o.feature.copy(), frame_index, timestamp,
-                              hi - lo, object_color(state.gaussians, oid))  # fmt: skip
+                Disappearance(
+                    oid,
+                    o.label,
+                    center,
+                    o.feature.copy(),
+                    frame_index,
+                    timestamp,
+                    hi - lo,
+                    object_color(state.gaussians, oid),
+                )  # fmt: skip
             )
             self.log.forget(oid)
         ids_t = torch.tensor(ids, dtype=state.gaussians.object_ids.dtype)

@@ -51,7 +51,6 @@ from gsg_core.tracking import Tracker, frame_tensors
 log = logging.getLogger(__name__)
 
 
-
 @dataclass
 class UpdateResult:
     """Summary of ``run_update``."""
