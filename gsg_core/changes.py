@@ -327,8 +327,8 @@ class ChangeEvent:
 
 
 @dataclass
-class Disappearance:
-    """An object deleted during the update (kept until the end to merge with an appearance)."""
+class ObjectChange:
+    """An object at the moment it changed: its last state (deleted) or its new one (started)."""
 
     object_id: int
     label: str
@@ -343,19 +343,13 @@ class Disappearance:
 
 
 @dataclass
-class Appearance:
-    """An object started during the update and still in the map at the end."""
+class Disappearance(ObjectChange):
+    """An object deleted during the update (kept until the end to merge with an appearance)."""
 
-    object_id: int
-    label: str
-    center: np.ndarray
-    feature: np.ndarray
-    frame: int
-    timestamp: float
-    size: np.ndarray | None = None
-    """Extent [3] of the object's box (bbox_max - bbox_min)."""
-    color: np.ndarray | None = None
-    """Opacity-weighted mean colour [3] of its Gaussians."""
+
+@dataclass
+class Appearance(ObjectChange):
+    """An object started during the update and still in the map at the end."""
 
 
 def collect_appearances(
