@@ -181,7 +181,7 @@ def extension_matches(
     min_sim: float,
 ) -> dict[int, int]:
     """The extension pass (module docstring) for detections ``rows``: row -> object id."""
-    ids, counts = np.unique(object_id_image[object_id_image > 0], return_counts=True)
+    ids, counts = visible_objects(object_id_image, 0)  # every rendered object
     keep = [k for k, i in enumerate(ids) if int(i) in object_features]
     ids, counts = ids[keep], counts[keep]
     if len(ids) == 0:
