@@ -419,9 +419,10 @@ def merge_moves(
     Greedy by highest cosine (to 3 decimals); among equals a pair whose box sizes clearly differ
     (:func:`size_difference` above ``SIZE_CLEARLY_DIFFERENT``: a moved object keeps its size, while
     label-only features make all objects of one label identical) ranks after those of similar
-    size, then the closer chromaticity (to 0.01), then the shorter distance between the centres. Only a clear difference counts:
-    boxes of partly seen objects are noisy, and ranking by the raw size difference cross-paired two
-    same-size laptops on benchmark scene 0. Each side is used once. Returns (pairs, unpaired
+    size, then the closer chromaticity (to 0.01), then the shorter distance between the centres.
+    Only a clear size difference counts: boxes of partly seen objects are noisy, and ranking by the
+    raw size difference cross-paired two same-size laptops on benchmark scene 0. Each side is used
+    once. Returns (pairs, unpaired
     disappearances, unpaired appearances).
     """
     cands = []

@@ -353,8 +353,8 @@ def optimise(
 ) -> tuple[Gaussians, LossTerms | None]:
     """Adam on every float parameter of ``gaussians`` against ``views`` (views[0] = the current
     frame, every ``current_frame_every``-th step; the others cycle views[1:]; with ``cycle_all``
-    every step takes the next view of a seeded random order, each view once per pass). Returns the optimised Gaussians (detached) and the
-    last step's loss terms."""
+    every step takes the next view of a seeded random order, each view once per pass). Returns
+    the optimised Gaussians (detached) and the last step's loss terms."""
     if iterations <= 0 or len(gaussians) == 0 or not views:
         return gaussians, None
     params = {n: getattr(gaussians, n).detach().clone().requires_grad_(True) for n in PARAM_NAMES}
@@ -492,14 +492,17 @@ class Mapper:
         if rep.n_pruned:
             st.gaussians = st.gaussians.select(keep)
         # keyframe
-        view = Keyframe(frame.index, frame.rgb.copy(), frame.depth.copy(),
-                        np.asarray(pose, np.float64), pixel_ids, cam)  # fmt: skip
-        if st.frames_mapped % cfg.keyframe_every == 0:
-            st.keyframes.append(view)
-        if cfg.final_views == "all" and cfg.final_iterations > 0:
-            self.final_views.append(view)
-            if len(self.final_views) > cfg.final_max_views:
-                self.final_views = self.final_views[::2]
+        is_keyframe = st.frames_mapped % cfg.keyframe_every == 0
+        for_final = cfg.final_views == "all" and cfg.final_iterations > 0
+        if is_keyframe or for_final:  # one record (copies of the images) serves both lists
+            view = Keyframe(frame.index, frame.rgb.copy(), frame.depth.copy(),
+                            np.asarray(pose, np.float64), pixel_ids, cam)  # fmt: skip
+            if is_keyframe:
+                st.keyframes.append(view)
+            if for_final:
+                self.final_views.append(view)
+                if len(self.final_views) > cfg.final_max_views:
+                    self.final_views = self.final_views[::2]
         st.frames_mapped += 1
         rep.n_gaussians = len(st.gaussians)
         rep.seconds = time.perf_counter() - t0
