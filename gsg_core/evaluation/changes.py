@@ -80,6 +80,14 @@ def _cost(gt: SceneChange, ev: dict, max_distance: float) -> float | None:
     return c1 + c2 if (c1 <= max_distance and c2 <= max_distance) else None
 
 
+def _unused(events: list[dict], used: set[int], kind: str, label: str,
+            where: np.ndarray | None, max_distance: float) -> list[int]:  # fmt: skip
+    """Indices of unused events of ``kind`` and ``label`` within ``max_distance`` of ``where``."""
+    return [j for j, e in enumerate(events)
+            if j not in used and e.get("type") == kind and e.get("label") == label
+            and _d(e.get("center"), where) <= max_distance]  # fmt: skip
+
+
 def match_changes(
     events: list[dict], truth: list[SceneChange], max_distance: float = 0.4
 ) -> ChangeMatch:
@@ -105,22 +113,8 @@ def match_changes(
     for i, t in enumerate(truth):
         if i in used_t or t.type != "relocate":
             continue
-        gone = [
-            j
-            for j, e in enumerate(events)
-            if j not in used_e
-            and e.get("type") == "disappeared"
-            and e.get("label") == t.label
-            and _d(e.get("center"), t.before_center) <= max_distance
-        ]
-        came = [
-            j
-            for j, e in enumerate(events)
-            if j not in used_e
-            and e.get("type") == "appeared"
-            and e.get("label") == t.label
-            and _d(e.get("center"), t.after_center) <= max_distance
-        ]
+        gone = _unused(events, used_e, "disappeared", t.label, t.before_center, max_distance)
+        came = _unused(events, used_e, "appeared", t.label, t.after_center, max_distance)
         if gone and came:
             used_e.update((gone[0], came[0]))
             res.relocate_split += 1
