@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from gsg_core.cli.common import add_json_arg, emit_json
+from gsg_core.cli.common import add_json_arg, add_set_arg, emit_json
 
 HELP = "dynamic updates on built-in scenes with scripted edits: success per type, false events, ATE"
 DESCRIPTION = """For each scene: map the first visit (true poses), then run gsg update over the
@@ -44,14 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="second visit with true poses (isolates change detection from tracking)",
     )
     p.add_argument("--out", metavar="DIR", help="keep the maps here (default: a temporary folder)")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="config override for both visits, e.g. --set tracking.iterations=20",
-    )
+    add_set_arg(p, "config override for both visits, e.g. --set tracking.iterations=20")
     add_json_arg(p)
 
 

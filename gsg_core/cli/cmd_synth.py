@@ -7,7 +7,7 @@ import logging
 
 import yaml
 
-from gsg_core.cli.common import add_json_arg, emit_json
+from gsg_core.cli.common import add_json_arg, add_set_arg, emit_json
 from gsg_core.errors import ConfigError
 
 HELP = (
@@ -50,14 +50,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--edit-seed", type=int, default=None, help="seed of the edits (default: seed + 1)"
     )
-    p.add_argument(
-        "--set",
-        dest="options",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="any other synthetic source option (repeatable)",
-    )
+    add_set_arg(p, "any other synthetic source option (repeatable)", dest="options")
     add_json_arg(p)
 
 

@@ -33,17 +33,16 @@ def emit_json(obj: Any) -> None:
     sys.stdout.flush()
 
 
+def add_set_arg(p: argparse.ArgumentParser, help: str, dest: str = "overrides") -> None:
+    """Repeated --set KEY=VALUE, collected into ``args.<dest>`` (a list)."""
+    p.add_argument("--set", dest=dest, action="append", default=[], metavar="KEY=VALUE",
+                   help=help)  # fmt: skip
+
+
 def add_config_args(p: argparse.ArgumentParser) -> None:
     """-c/--config FILE and repeated --set section.key=value."""
     p.add_argument("-c", "--config", metavar="FILE.yaml", help="run config (YAML)")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config value, e.g. --set source.type=replica (repeatable)",
-    )
+    add_set_arg(p, "override a config value, e.g. --set source.type=replica (repeatable)")
 
 
 def add_json_arg(p: argparse.ArgumentParser) -> None:
