@@ -106,6 +106,10 @@ class UpdateConfig:
     """Disappeared + appeared objects whose mean-colour chromaticities rgb/(r+g+b) differ by more
     than this (L2) are two objects, not one moved (gsg; 0 = off): with label-only features every
     object of one label looks the same, so a removed book and a newly placed one were merged."""
+    carried_distance: float = 0.3
+    """An object that stood on an asset which moved is 'moved' with it when a new object of its
+    label (and feature, colour) lies within this distance (metres) of its old centre shifted by
+    the asset's displacement (:func:`merge_carried`)."""
     fragment_distance: float = 0.15
     """gsg update: new objects of one label closer than this (m) are merged into one before the
     events are made (a small object that never reaches delta_pix pixels restarts every frame)."""
@@ -346,6 +350,9 @@ class ObjectChange:
 class Disappearance(ObjectChange):
     """An object deleted during the update (kept until the end to merge with an appearance)."""
 
+    children: tuple[int, ...] = ()
+    """Ids of the objects that stood on it in the scene graph when it was deleted."""
+
 
 @dataclass
 class Appearance(ObjectChange):
@@ -455,23 +462,104 @@ def _center_list(c: np.ndarray) -> list[float]:
     return [float(x) if math.isfinite(float(x)) else 0.0 for x in np.asarray(c).reshape(3)]
 
 
+def _pair_ok(g: ObjectChange, a: ObjectChange, cfg: UpdateConfig) -> bool:
+    return (
+        g.label == a.label
+        and _cos(g.feature, a.feature) >= cfg.moved_feature_similarity
+        and (cfg.moved_max_chroma <= 0 or chroma_distance(g.color, a.color) <= cfg.moved_max_chroma)
+    )
+
+
+def merge_carried(
+    gone: list[Disappearance],
+    new: list[Appearance],
+    state,
+    cfg: UpdateConfig,
+) -> tuple[list[tuple[Disappearance, Appearance]], list[Disappearance], list[Appearance], list[int]]:
+    """Moves of assets and of the objects they carried, paired before the other moves.
+
+    An asset that disappeared with objects on it (``Disappearance.children``) and reappeared
+    elsewhere (paired as in :func:`merge_moves`) moved by ``shift`` = new centre - old centre. Each
+    of its children then moved with it when an unpaired new object passing :func:`merge_moves`'
+    tests (label, feature, colour) lies within ``carried_distance`` of the child's old centre +
+    ``shift`` (the nearest one). The child is paired with it whether its own evidence already
+    deleted it or not: what stands on a sofa is often flat, looks like the seat it left, and is
+    never judged changed, and the other objects of its label must not claim its new place.
+    A child still in the map is recorded as a Disappearance now (its old Gaussians are stale).
+
+    ``state`` has ``gaussians`` and ``objects``. Returns (pairs, remaining disappearances,
+    remaining appearances, ids of children still in the map that must be deleted).
+    """
+    asset_pairs, _, _ = merge_moves([g for g in gone if g.children], new,
+                                    cfg.moved_feature_similarity, cfg.moved_max_chroma)  # fmt: skip
+    pairs = list(asset_pairs)
+    used = {id(x) for p in asset_pairs for x in p}
+    gone_by_id = {g.object_id: g for g in gone}
+    delete: list[int] = []
+    for g, a in asset_pairs:
+        shift = np.asarray(a.center) - np.asarray(g.center)
+        for cid in g.children:
+            d = gone_by_id.get(cid)
+            if d is not None and id(d) in used:
+                continue
+            if d is None:
+                if cid not in state.objects:
+                    continue
+                o = state.objects[cid]
+                center, lo, hi, cnt = object_extents(state.gaussians, cid)
+                if cnt == 0:
+                    continue
+                d = Disappearance(cid, o.label, center, o.feature.copy(), a.frame, a.timestamp,
+                                  hi - lo, object_color(state.gaussians, cid))  # fmt: skip
+            target = np.asarray(d.center) + shift
+            near = [
+                (float(np.linalg.norm(np.asarray(c.center) - target)), j)
+                for j, c in enumerate(new)
+                if id(c) not in used and _pair_ok(d, c, cfg)
+            ]
+            near = [x for x in near if x[0] <= cfg.carried_distance]
+            if not near:
+                continue
+            c = new[min(near)[1]]
+            pairs.append((d, c))
+            used.update((id(d), id(c)))
+            if cid not in gone_by_id:
+                delete.append(cid)
+    return (
+        pairs,
+        [g for g in gone if id(g) not in used],
+        [a for a in new if id(a) not in used],
+        delete,
+    )
+
+
 def finalize_events(
     gone: list[Disappearance],
     new: list[Appearance],
-    gaussians: Gaussians,
-    objects: ObjectTable,
+    state,
     cfg: UpdateConfig,
-) -> list[ChangeEvent]:
+    frozen_rows: int = 0,
+) -> tuple[list[ChangeEvent], int]:
     """Turn the update's deletions and new objects into events, merging moves.
 
-    A merged move relabels the new object's Gaussians and table entry with the old id, in place.
-    The 'moved' event carries the frame/timestamp of whichever of the two happened later.
-    Events are sorted by frame, then type, then id.
+    ``state`` has ``gaussians`` and ``objects`` (a gsg_core.mapper.MapState). Moves of assets and
+    what they carried are paired first (:func:`merge_carried`; carried objects still in the map
+    lose their old Gaussians), then the rest (:func:`merge_moves`). A merged move relabels the new
+    object's Gaussians and table entry with the old id, in place. The 'moved' event carries the
+    frame/timestamp of whichever of the two happened later. Events are sorted by frame, then type,
+    then id. Returns (events, how many deleted Gaussians lay in the first ``frozen_rows`` rows).
     """
+    carried, gone, new, stale = merge_carried(gone, new, state, cfg)
+    rows_before = 0
+    if stale:
+        ids_t = torch.tensor(stale, dtype=state.gaussians.object_ids.dtype)
+        rows_before = int(torch.isin(state.gaussians.object_ids[:frozen_rows], ids_t).sum())
+        state.gaussians = delete_objects(state.gaussians, state.objects, stale)
     pairs, lone_gone, lone_new = merge_moves(gone, new, cfg.moved_feature_similarity,
                                              cfg.moved_max_chroma)  # fmt: skip
+    gaussians, objects = state.gaussians, state.objects
     events: list[ChangeEvent] = []
-    for g, a in pairs:
+    for g, a in carried + pairs:
         relabel_object(gaussians, objects, a.object_id, g.object_id)
         center, _, _, _ = object_extents(gaussians, g.object_id)
         later = g if g.frame >= a.frame else a
@@ -500,7 +588,7 @@ def finalize_events(
         )
     order = {"disappeared": 0, "moved": 1, "appeared": 2}
     events.sort(key=lambda e: (e.frame, order[e.type], e.object_id))
-    return events
+    return events, rows_before
 
 
 def events_jsonl(events: Iterable[ChangeEvent]) -> str:
@@ -662,12 +750,14 @@ class ChangeDetector:
         from gsg_core import scene_graph as sg
 
         ids = list(ids)
+        kids_of: dict[int, tuple[int, ...]] = {}
         if graph is not None and self.graph_cfg is not None:
             extra: list[int] = []
             for oid in ids:
                 if oid not in graph:
                     continue
                 kids = sg.children(graph, oid)
+                kids_of[oid] = tuple(kids)
                 keep = kids if self.cfg.asset_children == "reparent" else []
                 keep = [k for k in keep if k not in ids]
                 removed = sg.remove_object(graph, oid, self.graph_cfg, keep_children=keep)
@@ -689,6 +779,7 @@ class ChangeDetector:
                     timestamp,
                     hi - lo,
                     object_color(state.gaussians, oid),
+                    kids_of.get(oid, ()),
                 )  # fmt: skip
             )
             self.log.forget(oid)

@@ -190,8 +190,10 @@ def object_extents(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """(center [3], bbox_min [3], bbox_max [3], n_gaussians) of one object's Gaussians.
 
-    The centre is the mean of the Gaussian centres; the box spans the 2nd..98th percentile so that
-    a few stray Gaussians do not inflate it.
+    The box spans the 2nd..98th percentile of the Gaussian centres per axis (min/max below 10), so
+    that a few stray Gaussians do not inflate it, and the centre is the box's centre: the usual
+    meaning of an object's centre, and unlike the mean of the Gaussians not pulled towards the
+    densely mapped side of a partly seen object (a sofa's mean lay 0.4 m from its middle).
     """
     sel = gaussians.object_ids == obj_id
     n = int(sel.sum())
@@ -200,4 +202,4 @@ def object_extents(
         return nan, nan, nan, 0
     pts = gaussians.means[sel].detach().cpu().double().numpy()
     lo, hi = np.percentile(pts, [2.0, 98.0], axis=0) if n >= 10 else (pts.min(0), pts.max(0))
-    return pts.mean(0), lo, hi, n
+    return (lo + hi) / 2, lo, hi, n

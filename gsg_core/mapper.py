@@ -651,7 +651,7 @@ class WithinRunChanges:
 
     def events(self, state: MapState) -> list[Any]:
         new = collect_appearances(state.gaussians, state.objects, self.born, self.cfg)
-        return finalize_events(self.gone, new, state.gaussians, state.objects, self.cfg)
+        return finalize_events(self.gone, new, state, self.cfg)[0]
 
 
 def run_mapping(

@@ -66,7 +66,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from gsg_core.errors import ShapeError, SourceError
+from gsg_core.errors import ConfigError, ShapeError, SourceError
 from gsg_core.gaussians import Gaussians
 from gsg_core.geometry import invert_pose_np, se3_exp, so3_log_np
 from gsg_core.types import Camera, Frame, PoseSource
@@ -102,6 +102,18 @@ class TrackingConfig:
     """Gauss-Newton: how often a rejected step is retried with 10x the damping before stopping."""
     fd_step: float = 2e-3
     """Gauss-Newton: finite-difference step of the Jacobian (metres and radians)."""
+    jacobian: Literal["image_gradient", "finite_difference"] = "image_gradient"
+    """Gauss-Newton: residual Jacobian from six extra renders, or analytically from the rendered
+    image's gradients (one render per step; see image_jacobian)."""
+    polish: bool = False
+    """Gauss-Newton with image_gradient: when it has converged, go on with finite-difference
+    Jacobians until those converge too (costs six renders a step; recovers the exact minimum
+    where the first-order image model stalls, e.g. on coarse maps of untextured scenes)."""
+    jacobian_every: int = 1
+    """Gauss-Newton: reuse the Jacobian for this many steps (a rejected step refreshes it first)."""
+    downsample: int = 1
+    """Refine on the observation reduced by this integer factor (blocks of k x k pixels), rendered
+    with the intrinsics scaled to match; 1 = full resolution."""
     irls_eps_color: float = 0.01
     """Gauss-Newton: colour residuals below this get the IRLS weight of this value (L1 near 0)."""
     irls_eps_depth: float = 0.005
@@ -192,11 +204,77 @@ def _render_error(
     cfg: TrackingConfig,
 ):
     """Render at ``pose`` [4,4] and return (residuals [H,W,4] = (w_c (C^-C), w_d (D^-D)),
-    per-pixel error e [H,W], silhouette [H,W])."""
+    per-pixel error e [H,W], silhouette [H,W], rendered colour [H,W,3], rendered depth [H,W])."""
     out = renderer.render(g, camera, pose, outputs=_OUTPUTS)
     d_hat = out.depth / out.silhouette.clamp_min(1e-6) if cfg.normalize_depth else out.depth
     res = torch.cat([cfg.w_color * (out.color - rgb), cfg.w_depth * (d_hat - depth)[..., None]], -1)
-    return res, res.abs().sum(-1), out.silhouette
+    return res, res.abs().sum(-1), out.silhouette, out.color, d_hat
+
+
+def image_jacobian(
+    color: torch.Tensor,
+    depth: torch.Tensor,
+    valid: torch.Tensor,
+    camera: Camera,
+    w_color: float,
+    w_depth: float,
+    edge_jump: float = 0.05,
+) -> torch.Tensor:
+    """Analytic residual Jacobian [H,W,4,6] of a rendered view w.r.t. the pose increment xi.
+
+    color: [H,W,3] and depth: [H,W] rendered at the current pose, valid: [H,W] bool (pixels whose
+    surface is rendered). For ``pose @ se3_exp(xi)`` the surface point p seen at a pixel moves in
+    camera coordinates to p' = p - rho + p x phi; it is then seen at u' = pi(p') with depth z'.
+    To first order the new render at pixel u is the old one at u - du, so
+        dC/dxi = -grad C . du/dxi,    dD/dxi = -grad D . du/dxi + dz/dxi,
+    with the image gradients by central differences. Pixels at an occlusion edge (the second
+    difference of the depth along a row or column above ``edge_jump`` m or 2 % of the depth) or
+    next to an invalid pixel get a zero row: there the render changes by occlusion, which no
+    image gradient describes.
+    """
+    H, W = depth.shape
+    dt = torch.float64
+    c, z = color.to(dt), depth.to(dt)
+    v = (torch.arange(H, dtype=dt) + 0.5)[:, None].expand(H, W)
+    u = (torch.arange(W, dtype=dt) + 0.5)[None, :].expand(H, W)
+    fx, fy = float(camera.fx), float(camera.fy)
+    x = (u - float(camera.cx)) / fx * z
+    y = (v - float(camera.cy)) / fy * z
+    zs = z.clamp_min(1e-6)
+
+    def grad(a: torch.Tensor, dim: int) -> torch.Tensor:
+        g = torch.zeros_like(a)
+        if dim == 1:
+            g[:, 1:-1] = (a[:, 2:] - a[:, :-2]) / 2
+        else:
+            g[1:-1] = (a[2:] - a[:-2]) / 2
+        return g
+
+    ok = valid.clone()
+    ok[:, 0] = ok[:, -1] = ok[0, :] = ok[-1, :] = False
+    tol = torch.clamp(0.02 * zs, min=edge_jump)
+    for dim in (0, 1):
+        ok &= torch.roll(valid, 1, dim) & torch.roll(valid, -1, dim)
+        # an occlusion edge bends the depth profile; a slanted plane (a floor seen at a grazing
+        # angle, whose neighbours differ by decimetres at low resolution) keeps it straight
+        bend = torch.roll(z, 1, dim) - 2 * z + torch.roll(z, -1, dim)
+        ok &= bend.abs() <= tol
+    gcx = torch.stack([grad(c[..., k], 1) for k in range(3)], -1)  # [H,W,3]
+    gcy = torch.stack([grad(c[..., k], 0) for k in range(3)], -1)
+    gdx, gdy = grad(z, 1), grad(z, 0)
+    # dp'/dxi [H,W,3,6]: -I for rho, [p]x for phi
+    zero, one = torch.zeros_like(z), torch.ones_like(z)
+    dp = torch.stack([
+        torch.stack([-one, zero, zero, zero, -z, y], -1),
+        torch.stack([zero, -one, zero, z, zero, -x], -1),
+        torch.stack([zero, zero, -one, -y, x, zero], -1),
+    ], -2)  # fmt: skip
+    du = (fx / zs)[..., None] * dp[..., 0, :] - (fx * x / zs**2)[..., None] * dp[..., 2, :]
+    dv = (fy / zs)[..., None] * dp[..., 1, :] - (fy * y / zs**2)[..., None] * dp[..., 2, :]
+    jc = -(gcx[..., None] * du[..., None, :] + gcy[..., None] * dv[..., None, :])  # [H,W,3,6]
+    jd = -(gdx[..., None] * du + gdy[..., None] * dv) + dp[..., 2, :]  # [H,W,6]
+    J = torch.cat([w_color * jc, w_depth * jd[..., None, :]], -2)
+    return (J * ok[..., None, None]).to(torch.float32)
 
 
 _OUTPUTS = frozenset({"color", "depth", "silhouette"})
@@ -209,6 +287,32 @@ def _check_obs(camera: Camera, rgb: torch.Tensor, depth: torch.Tensor) -> None:
             f"refine_pose: observation must be [{H},{W},3] and [{H},{W}], "
             f"got {list(rgb.shape)} and {list(depth.shape)}"
         )
+
+
+def downsample_observation(
+    camera: Camera, rgb: torch.Tensor, depth: torch.Tensor, k: int
+) -> tuple[Camera, torch.Tensor, torch.Tensor]:
+    """(camera, rgb [H/k,W/k,3], depth [H/k,W/k]) of the observation reduced by blocks of k x k.
+
+    Colour is the block mean. Depth is the block mean where every pixel of the block is valid and
+    the block's depths lie within max(1 cm, 2 % of the depth) of each other, else 0 (invalid): a
+    mean across an occlusion edge is a depth no surface has. The intrinsics are scaled so that a
+    reduced pixel centre is its block's centre (rows and columns beyond a whole block are cut).
+    """
+    if k <= 1:
+        return camera, rgb, depth
+    H, W = camera.height // k, camera.width // k
+    if H < 1 or W < 1:
+        raise ShapeError(f"tracking.downsample={k} leaves no pixels of a "
+                         f"{camera.width}x{camera.height} image")  # fmt: skip
+    c = rgb[: H * k, : W * k].reshape(H, k, W, k, 3).mean((1, 3))
+    blocks = depth[: H * k, : W * k].reshape(H, k, W, k).permute(0, 2, 1, 3).reshape(H, W, k * k)
+    lo, hi = blocks.min(-1).values, blocks.max(-1).values
+    mean = blocks.mean(-1)
+    ok = (lo > 0) & (hi - lo <= torch.clamp(0.02 * mean, min=0.01))
+    d = torch.where(ok, mean, torch.zeros_like(mean))
+    cam = Camera(camera.fx / k, camera.fy / k, camera.cx / k, camera.cy / k, W, H)
+    return cam, c.contiguous(), d.contiguous()
 
 
 def refine_pose(
@@ -226,6 +330,7 @@ def refine_pose(
     :mod:`gsg_core.rendering`. Returns the best pose found (see the module docstring).
     """
     _check_obs(camera, rgb, depth)
+    camera, rgb, depth = downsample_observation(camera, rgb, depth, cfg.downsample)
     init = np.asarray(init_pose, dtype=np.float64)
     g = gaussians.detach()
     if cfg.method == "adam":
@@ -254,7 +359,7 @@ def _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg) -> Tracking
     )
 
     def at(pose: np.ndarray):
-        return _render_error(
+        res, e, sil, color, d_hat = _render_error(
             renderer,
             g,
             camera,
@@ -263,6 +368,10 @@ def _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg) -> Tracking
             depth,
             cfg,
         )
+        rendered[0] = (color, d_hat, sil)
+        return res, e, sil
+
+    rendered: list = [None]  # colour, depth and silhouette of the last render (image Jacobian)
 
     def masks(e: torch.Tensor, sil: torch.Tensor, stage_cfg: TrackingConfig):
         valid, inl = tracking_mask(e, sil, depth, stage_cfg)
@@ -274,6 +383,21 @@ def _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg) -> Tracking
         n = int(valid.sum())
         return float(e[valid].clamp(max=thr).mean()) if n >= cfg.min_pixels else float("inf")
 
+    def jacobian(pose: np.ndarray, r0: torch.Tensor, view: tuple, kind: str) -> torch.Tensor:
+        """Residual Jacobian [H,W,4,6] at ``pose``: forward differences (six renders) or the
+        analytic image-gradient one of ``view`` = (colour, depth, silhouette) rendered there."""
+        if kind == "image_gradient":
+            color, d_hat, sil = view
+            valid = sil > cfg.silhouette_threshold
+            return image_jacobian(color, d_hat, valid, camera, cfg.w_color, cfg.w_depth)
+        cols = []
+        for k in range(6):
+            xi = torch.zeros(6, dtype=torch.float64)
+            xi[k] = h
+            rk, _, _ = at(pose @ se3_exp(xi).numpy())
+            cols.append((rk - r0) / h)
+        return torch.stack(cols, -1)
+
     # stage 1 without the outlier rule (plain L1 is robust enough to get close and has no false
     # minima where the informative pixels are declared outliers), stage 2 with it
     stages = [replace(cfg, outlier_factor=0.0)] if cfg.outlier_factor > 0 else []
@@ -281,6 +405,7 @@ def _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg) -> Tracking
     with torch.no_grad():
         pose = init
         res, e, sil = at(pose)
+        view = rendered[0]
         valid, inl, thr = masks(e, sil, cfg)
         if int(inl.sum()) < cfg.min_pixels:
             return _not_refined(init, t0)
@@ -290,30 +415,41 @@ def _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg) -> Tracking
         for stage_cfg in stages:
             valid, inl, thr = masks(e, sil, stage_cfg)
             lam, converged = cfg.lm_damping, False
-            while steps < cfg.iterations and not converged:
+            J, J_age, kind = None, 0, cfg.jacobian
+            # each stage ends with finite-difference steps from where the image Jacobian
+            # stopped (polish): the first-order image model can stall short of the minimum
+            polish = cfg.polish and kind == "image_gradient"
+            while steps < cfg.iterations:
+                if converged:
+                    if not polish:
+                        break
+                    polish, converged, J, kind = False, False, None, "finite_difference"
+                    lam = cfg.lm_damping
                 r0 = res[inl]  # [M,4]
-                cols = []
-                for k in range(6):
-                    xi = torch.zeros(6, dtype=torch.float64)
-                    xi[k] = h
-                    rk, _, _ = at(pose @ se3_exp(xi).numpy())
-                    cols.append((rk[inl] - r0) / h)
-                J = torch.stack(cols, -1).double()  # [M,4,6]
-                w = 1.0 / r0.abs().clamp_min(eps).double()  # IRLS weights of the L1 loss
-                H = torch.einsum("mck,mc,mcl->kl", J, w, J)
-                grad = torch.einsum("mck,mc,mc->k", J, w, r0.double())
                 cur = truncated(e, sil, thr)
-                accepted = False
-                for _try in range(cfg.lm_retries + 1):
+                accepted, fresh = False, False
+                tries = 0
+                while tries <= cfg.lm_retries:
+                    if J is None or J_age >= cfg.jacobian_every:
+                        J, J_age, fresh = jacobian(pose, res, view, kind), 0, True
+                    Jm = J[inl].double()  # [M,4,6]
+                    w = 1.0 / r0.abs().clamp_min(eps).double()  # IRLS weights of the L1 loss
+                    H = torch.einsum("mck,mc,mcl->kl", Jm, w, Jm)
+                    grad = torch.einsum("mck,mc,mc->k", Jm, w, r0.double())
                     A = H + lam * torch.diag(torch.diag(H).clamp_min(1e-12))
                     delta = -torch.linalg.solve(A, grad)
                     cand = pose @ se3_exp(delta).numpy()
                     res_c, e_c, sil_c = at(cand)
                     if truncated(e_c, sil_c, thr) < cur:
-                        accepted = True
+                        accepted, view_c = True, rendered[0]
                         break
+                    if not fresh:
+                        J_age = cfg.jacobian_every  # a stale Jacobian failed: refresh, same damping
+                        continue
                     lam *= 10.0
+                    tries += 1
                 steps += 1
+                J_age += 1
                 log.debug(
                     "gn step %d: accepted=%s lam=%.1e |d_rho|=%.1e |d_phi|=%.1e loss=%.5f",
                     steps,
@@ -325,9 +461,9 @@ def _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg) -> Tracking
                 )
                 if not accepted:
                     converged = True  # no step lowers the loss: a minimum (to the damping's scale)
-                    break
+                    continue
                 lam = max(lam / 3.0, 1e-9)
-                pose, res, e, sil = cand, res_c, e_c, sil_c
+                pose, res, e, sil, view = cand, res_c, e_c, sil_c, view_c
                 valid, inl, thr = masks(e, sil, stage_cfg)
                 if int(inl.sum()) < cfg.min_pixels:
                     break
@@ -365,7 +501,7 @@ def _refine_adam(renderer, g, camera, rgb, depth, init, cfg) -> TrackingResult:
     calm, converged, steps = 0, False, 0
     for it in range(max(cfg.iterations, 0) + 1):
         xi = torch.cat([rho, phi])
-        _, err, sil = _render_error(renderer, g, camera, base @ se3_exp(xi), rgb, depth, cfg)
+        _, err, sil, _, _ = _render_error(renderer, g, camera, base @ se3_exp(xi), rgb, depth, cfg)
         valid, inl = tracking_mask(err, sil, depth, cfg)
         n_valid, n_inl = int(valid.sum()), int(inl.sum())
         if n_inl < cfg.min_pixels:

@@ -238,7 +238,8 @@ def run_update(
     # appearances: objects started during the update, still present, seen often enough
     born = merge_fragments(state, born, ucfg.fragment_distance)
     new = collect_appearances(state.gaussians, state.objects, born, ucfg)
-    events = finalize_events(gone, new, state.gaussians, state.objects, ucfg)
+    events, rows = finalize_events(gone, new, state, ucfg, mapper.n_frozen)
+    mapper.n_frozen -= rows  # carried objects still in the map lost their old Gaussians
 
     # scene graph: classify the new objects, then add them (moved ones come back under their id)
     fresh = [o for o in state.objects if o.id not in graph]

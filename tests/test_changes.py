@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from types import SimpleNamespace
 
 import dynscene as ds
 import numpy as np
@@ -284,6 +285,42 @@ def test_merge_moves_noisy_sizes_of_one_size_fall_back_to_distance():
     assert sorted((p[0].object_id, p[1].object_id) for p in pairs) == [(1, 8), (2, 7)]
 
 
+def test_objects_on_a_moved_asset_move_with_it():
+    # sofa 4 (with laptop 7 on it) went 0.6 m along -x; laptop 7 was never judged gone (it looks
+    # like the seat it left) and another laptop, 15, really disappeared elsewhere
+    shift = np.array([-0.6, 0.0, 0.0])
+    g = _gaussians_at({7: (-0.4, 1.2, 0.5), 20: (-1.0, 1.25, 0.45), 21: (-1.02, 1.2, 0.52)})
+    table = _table({7: "laptop", 20: "sofa", 21: "laptop"})
+    f = np.array([1.0, 0.0], np.float32)
+    gone = [
+        Disappearance(4, "sofa", np.array([-0.4, 1.25, 0.45]), f, 5, 0.5, children=(7,)),
+        Disappearance(15, "laptop", np.array([0.25, -0.2, 0.8]), f, 3, 0.3),
+    ]
+    new = [
+        Appearance(20, "sofa", np.array([-0.4, 1.25, 0.45]) + shift, f, 8, 0.8),
+        Appearance(21, "laptop", np.array([-1.02, 1.2, 0.52]), f, 9, 0.9),
+    ]
+    state = SimpleNamespace(gaussians=g, objects=table)
+    events, rows = finalize_events(gone, new, state, UpdateConfig(), frozen_rows=10)
+    kinds = sorted((e.type, e.object_id) for e in events)
+    # the new laptop is laptop 7's new place, not laptop 15's: 15 stays a disappearance
+    assert kinds == [("disappeared", 15), ("moved", 4), ("moved", 7)]
+    assert rows == 10  # laptop 7's old Gaussians (the first 10 rows) are gone
+    ids = state.gaussians.object_ids
+    assert int((ids == 7).sum()) == 10 and int((ids == 4).sum()) == 10 and len(ids) == 20
+    laptop = next(e for e in events if e.object_id == 7)
+    assert laptop.previous_center == pytest.approx([-0.4, 1.2, 0.5], abs=1e-6)
+    assert laptop.center == pytest.approx([-1.02, 1.2, 0.52], abs=1e-6)
+    # too far from where the shift puts it: not carried, the general merge decides
+    state2 = SimpleNamespace(gaussians=_gaussians_at({7: (-0.4, 1.2, 0.5), 20: (-1.0, 1.25, 0.45),
+                                                     21: (-1.6, 0.4, 0.52)}),
+                             objects=_table({7: "laptop", 20: "sofa", 21: "laptop"}))  # fmt: skip
+    new[1] = Appearance(21, "laptop", np.array([-1.6, 0.4, 0.52]), f, 9, 0.9)
+    events2, rows2 = finalize_events(gone, new, state2, UpdateConfig(), frozen_rows=10)
+    assert rows2 == 0 and 7 in state2.objects
+    assert sorted((e.type, e.object_id) for e in events2) == [("moved", 4), ("moved", 15)]
+
+
 def test_finalize_events_keeps_the_old_id_and_writes_jsonl(tmp_path):
     g = _gaussians_at({2: (0.0, 0.0, 0.0), 5: (2.0, 1.0, 0.5), 6: (1.0, 1.0, 1.0)})
     table = _table({2: "box", 5: "cup", 6: "plant"})
@@ -296,7 +333,9 @@ def test_finalize_events_keeps_the_old_id_and_writes_jsonl(tmp_path):
         Appearance(5, "cup", np.array([2.0, 1.0, 0.5]), f, 7, 0.7),
         Appearance(6, "plant", np.array([1.0, 1.0, 1.0]), f, 14, 1.4),
     ]
-    events = finalize_events(gone, new, g, table, UpdateConfig())
+    state = SimpleNamespace(gaussians=g, objects=table)
+    events, rows = finalize_events(gone, new, state, UpdateConfig())
+    assert rows == 0
     kinds = [(e.type, e.object_id) for e in events]
     assert kinds == [("moved", 1), ("disappeared", 3), ("appeared", 6)]
     # the moved cup now carries id 1 in the table and in the Gaussians; id 5 is gone

@@ -67,7 +67,9 @@ def test_node_attributes_come_from_the_gaussians(graph):
     assert np.all(n.bbox_max <= [1.0, 1.0, 0.75]) and np.all(n.bbox_max > [0.95, 0.95, 0.7])
     g = room_gaussians()
     pts = g.means[g.object_ids == 1].double().numpy()
-    assert np.allclose(n.center, pts.mean(0)) and np.allclose(
+    # the centre is the box's middle
+    box = np.percentile(pts, [2.0, 98.0], axis=0)
+    assert np.allclose(n.center, box.mean(0)) and np.allclose(
         n.center, [0.5, 0.5, 0.375], atol=0.06
     )
     assert np.allclose(n.bbox_max, np.percentile(pts, 98.0, axis=0))
@@ -226,6 +228,7 @@ def test_object_node_and_add_after_a_change():
         30, np.zeros(table.feature_dim, np.float32), 1, Counter({"book": 1}), "Ordinary"
     )
     n, p = object_node(obj, new)
-    assert n.n_gaussians == 50 and np.allclose(n.center, pts.mean(0)) and p.shape == (50, 3)
+    mid = np.percentile(pts, [2.0, 98.0], axis=0).mean(0)
+    assert n.n_gaussians == 50 and np.allclose(n.center, mid) and p.shape == (50, 3)
     add_object(g, n, GraphConfig(), {**points, 30: p})
     assert parent(g, 30) == 4 and g.edges[30, 4]["relation"] == ON

@@ -17,7 +17,7 @@ from gsg_core.tracking import (
     refine_pose,
     tracking_mask,
 )
-from gsg_core.types import Frame, PoseSource
+from gsg_core.types import Camera, Frame, PoseSource
 
 CAM = ds.SMALL_CAMERA
 MOVED_BOX1 = ds.Box(1, (-0.25, 1.6, 0.25), (0.5, 0.4, 0.5), 21)
@@ -35,13 +35,22 @@ def room():
 
 
 @pytest.mark.slow
-def test_recovers_a_4cm_2p5deg_perturbation(renderer, room):
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"jacobian": "finite_difference"},
+        # the image Jacobian alone stalls 2.6 cm short on this coarse, untextured map (a first-order
+        # image model of 6 cm Gaussians seen 4 px wide); the finite-difference polish finishes it
+        {"jacobian": "image_gradient", "polish": True},
+    ],
+)
+def test_recovers_a_4cm_2p5deg_perturbation(renderer, room, kw):
     gt = ds.true_pose()
     rgb, depth = ds.render_obs(renderer, room, gt, CAM)
     init = ds.perturb(gt, 0.04, 2.5, seed=0)
     t0, r0 = pose_error(init, gt)
     assert 0.039 < t0 < 0.041 and r0 == pytest.approx(np.deg2rad(2.5), rel=1e-6)
-    res = refine_pose(renderer, room, CAM, rgb, depth, init, TrackingConfig())
+    res = refine_pose(renderer, room, CAM, rgb, depth, init, TrackingConfig(**kw))
     t, r = pose_error(res.pose, gt)
     assert res.refined and res.iterations <= 40
     assert t < 0.01, f"translation error {t * 100:.2f} cm"
@@ -66,6 +75,102 @@ def test_moved_object_does_not_drag_the_pose(renderer, room):
     assert r < np.deg2rad(0.5)
     # the changed region was left out: a sizeable share of the pixels are outliers
     assert res.inlier_fraction < 0.95
+
+
+def _textured_view(renderer, boxes=(ds.BOX1, ds.BOX2), smooth=False):
+    """A fine, textured map (checkered, or with smooth=True sinusoidal, wall and floor colours)
+    seen by the small camera."""
+    g = ds.map_gaussians(list(boxes), step=0.03, box_step=0.02)
+    m = g.means
+    if smooth:  # a 0.6 m wavelength: about 15 px at 2 m, well resolved by the image gradient
+        wave = torch.sin(2 * np.pi * m / 0.6).sum(1) / 3
+        g.colors[:] = (0.5 + 0.35 * wave)[:, None] * torch.tensor([1.0, 0.8, 0.6])
+        return g
+    checker = ((torch.floor(m[:, 0] / 0.12) + torch.floor(m[:, 1] / 0.12)
+                + torch.floor(m[:, 2] / 0.12)) % 2)  # fmt: skip
+    g.colors[:] = g.colors * (0.55 + 0.45 * checker[:, None])
+    return g
+
+
+def test_image_jacobian_matches_finite_differences(renderer):
+    from gsg_core.geometry import se3_exp
+    from gsg_core.tracking import _render_error, image_jacobian
+
+    g = _textured_view(renderer, boxes=(), smooth=True)  # wall, floor: smooth in the pose
+    pose = ds.true_pose()
+    P = torch.as_tensor(pose, dtype=torch.float32)
+    rgb, depth = ds.render_obs(renderer, g, pose, CAM)
+    cfg = TrackingConfig()
+    with torch.no_grad():
+        _, _, sil, color, d_hat = _render_error(renderer, g, CAM, P, rgb, depth, cfg)
+        J = image_jacobian(color, d_hat, sil > 0.99, CAM, cfg.w_color, cfg.w_depth)
+        assert J.shape == (CAM.height, CAM.width, 4, 6)
+        used = J.abs().sum((-1, -2)) > 0
+        assert float(used.float().mean()) > 0.3
+        fds = []
+        for k in range(6):
+            h = 4e-3  # (at 1 mrad the reference renderer's own finite differences are noisy)
+            xi = torch.zeros(6, dtype=torch.float64)
+            xi[k] = h
+            rp = _render_error(renderer, g, CAM, P @ se3_exp(xi).float(), rgb, depth, cfg)[0]
+            xi[k] = -h
+            rm = _render_error(renderer, g, CAM, P @ se3_exp(xi).float(), rgb, depth, cfg)[0]
+            fds.append(((rp - rm) / (2 * h))[used])  # [M,4]
+        depth_scale = float(torch.stack([f[:, 3] for f in fds]).norm())
+        for k, fd in enumerate(fds):
+            an = J[used][..., k]
+            fc, ac = fd[:, :3].flatten(), an[:, :3].flatten()
+            corr = float(torch.corrcoef(torch.stack([fc, ac]))[0, 1])
+            assert corr > 0.9, f"colour, column {k}: correlation {corr:.2f}"
+            # magnitudes within 20 %, except the yaw (column 4): turning the camera reorders the
+            # nearly equal depths of the wall's Gaussians, and that popping of the blending order
+            # (which finite differences see, the image model does not) halves the difference
+            lo = 0.4 if k == 4 else 0.8
+            assert lo < float((fc * ac).sum() / (ac * ac).sum()) < 1.25
+            # depth: a sideways shift along the wall barely changes it, so compare errors with the
+            # size of the depth derivatives over all six columns
+            err = float((fd[:, 3] - an[:, 3]).norm()) / depth_scale
+            assert err < 0.1, f"depth, column {k}: relative error {err:.2f}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2])
+def test_image_jacobian_recovers_a_perturbation_on_a_textured_map(renderer, seed):
+    g = _textured_view(renderer)
+    gt = ds.true_pose()
+    rgb, depth = ds.render_obs(renderer, g, gt, CAM)
+    init = ds.perturb(gt, 0.03, 1.5, seed=seed)
+    res = refine_pose(renderer, g, CAM, rgb, depth, init, TrackingConfig())
+    t, r = pose_error(res.pose, gt)
+    # the default (image Jacobian, no polish) from 3 cm: seed 2 ends at 0.01 cm, seed 1 stalls at
+    # 0.87 cm where the first-order image model's step vanishes; the polish finishes both
+    assert t < 0.01 and r < np.deg2rad(0.2), f"{t * 100:.2f} cm, {np.rad2deg(r):.2f} deg"
+    res = refine_pose(renderer, g, CAM, rgb, depth, init, TrackingConfig(polish=True))
+    t, r = pose_error(res.pose, gt)
+    assert t < 5e-4 and r < np.deg2rad(0.02), f"{t * 100:.2f} cm, {np.rad2deg(r):.2f} deg"
+
+
+def test_downsample_observation_blocks_and_edges():
+    from gsg_core.tracking import downsample_observation
+
+    cam = Camera(fx=100.0, fy=90.0, cx=41.0, cy=30.0, width=81, height=60)
+    rgb = torch.rand(60, 81, 3)
+    depth = torch.full((60, 81), 2.0)
+    depth[:, 41:] = 3.0  # an occlusion edge inside the block of columns 40-41
+    depth[10, 10] = 0.0  # one invalid pixel
+    c2, rgb2, d2 = downsample_observation(cam, rgb, depth, 2)
+    assert (c2.width, c2.height) == (40, 30)
+    assert (c2.fx, c2.fy, c2.cx, c2.cy) == (50.0, 45.0, 20.5, 15.0)
+    assert torch.allclose(rgb2[3, 7], rgb[6:8, 14:16].mean((0, 1)))
+    assert float(d2[5, 5]) == 0.0  # block with the invalid pixel
+    assert float(d2[0, 20]) == 0.0  # columns 40 (2 m) and 41 (3 m): an edge, no depth
+    assert float(d2[0, 19]) == pytest.approx(2.0) and float(d2[0, 25]) == pytest.approx(3.0)
+    # a low-res pixel centre is its block's centre: the unprojection agrees with full res
+    assert (20 + 0.5 - c2.cx) / c2.fx == pytest.approx((41 + 0.0 - cam.cx) / cam.fx)
+    same = downsample_observation(cam, rgb, depth, 1)
+    assert same[0] is cam and same[1] is rgb
+    with pytest.raises(ShapeError, match="downsample=100"):
+        downsample_observation(cam, rgb, depth, 100)
 
 
 def test_outlier_mask_rule():

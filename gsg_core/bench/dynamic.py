@@ -59,10 +59,13 @@ def run_scene(
     from gsg_core.updater import run_update
 
     vis = max(10, round(200 * width * height / (320 * 240)))  # delta_pix scaled to the image
+    # pose refinement on blocks of pixels above 160 px wide: as accurate (0.45-0.49 cm per frame
+    # on a 320x240 scene at full and half resolution) at a quarter of the renders' pixels
+    track_ds = max(1, width // 160)
     base = [
         "source.type=synthetic", f"source.preset={preset}", f"source.seed={index}",
         f"source.frames={frames}", f"source.width={width}", f"source.height={height}",
-        f"mapping.visible_pixels={vis}", *extra,
+        f"mapping.visible_pixels={vis}", f"tracking.downsample={track_ds}", *extra,
     ]  # fmt: skip
     t0 = time.perf_counter()
     cfg1 = load_run_config(None, [*base, "source.visit=before"])
@@ -94,8 +97,8 @@ def run_dynamic_bench(
     scenes: int = 10,
     frames: int = 30,
     preset: str = "small",
-    width: int = 160,
-    height: int = 120,
+    width: int = 320,
+    height: int = 240,
     disappear: int = 3,
     relocate: int = 3,
     appear: int = 2,

@@ -12,14 +12,14 @@ second visit (edited room, new trajectory, VIO-like pose drift) and match the de
 the true changes. Reports success per change type and in total, false events per scene, ATE before
 and after pose refinement, seconds per frame, and unaffected objects whose Gaussians changed.
 
-The defaults (10 small scenes, 160x120, 30 frames per visit, 3 disappear + 3 relocate + 2 appear
+The defaults (10 small scenes, 320x240, 30 frames per visit, 3 disappear + 3 relocate + 2 appear
 per scene, an asset moved with its contents in every third) give 84+ changes and finish in tens of
 minutes on 2 CPU cores.
 
 Examples:
   gsg bench dynamic --json
   gsg bench dynamic --scenes 2 --frames 20 --json
-  gsg bench dynamic --width 320 --height 240 --frames 60 --out /tmp/dyn --json
+  gsg bench dynamic --width 160 --height 120 --frames 60 --out /tmp/dyn --json
 """
 
 
@@ -27,8 +27,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenes", type=int, default=10, help="number of scenes (seeds 0..N-1)")
     p.add_argument("--frames", type=int, default=30, help="frames per visit")
     p.add_argument("--preset", default="small", choices=("small", "medium", "large"))
-    p.add_argument("--width", type=int, default=160)
-    p.add_argument("--height", type=int, default=120)
+    p.add_argument("--width", type=int, default=320)
+    p.add_argument("--height", type=int, default=240)
     p.add_argument("--disappear", type=int, default=3, help="objects removed per scene")
     p.add_argument("--relocate", type=int, default=3, help="objects moved per scene")
     p.add_argument("--appear", type=int, default=2, help="objects added per scene")
