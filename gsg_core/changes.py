@@ -475,7 +475,9 @@ def merge_carried(
     new: list[Appearance],
     state,
     cfg: UpdateConfig,
-) -> tuple[list[tuple[Disappearance, Appearance]], list[Disappearance], list[Appearance], list[int]]:
+) -> tuple[
+    list[tuple[Disappearance, Appearance]], list[Disappearance], list[Appearance], list[int]
+]:
     """Moves of assets and of the objects they carried, paired before the other moves.
 
     An asset that disappeared with objects on it (``Disappearance.children``) and reappeared

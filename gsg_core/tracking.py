@@ -140,6 +140,11 @@ class TrackingConfig:
     """Initial pose with odometry: the source's pose as given, or its motion since the previous
     frame applied to the previous refined pose (removes drift accumulated before that frame)."""
 
+    def __post_init__(self) -> None:
+        for name in ("jacobian_every", "downsample"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"tracking.{name} must be >= 1, got {getattr(self, name)}")
+
 
 @dataclass
 class TrackingResult:

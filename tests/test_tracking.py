@@ -280,3 +280,12 @@ def test_an_implausibly_large_correction_is_rejected(renderer, room):
     cfg = TrackingConfig(max_correction_translation=0.01, iterations=3)
     res = refine_pose(renderer, room, CAM, rgb, depth, init, cfg)
     assert not res.refined and np.array_equal(res.pose, init)
+
+
+def test_bad_tracking_settings_name_the_key():
+    from gsg_core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="tracking.downsample"):
+        TrackingConfig(downsample=0)
+    with pytest.raises(ConfigError, match="tracking.jacobian_every"):
+        TrackingConfig(jacobian_every=0)
