@@ -766,11 +766,18 @@ class ChangeDetector:
                 extra += [r for r in removed if r != oid and r not in ids]
             ids += extra
         gone = []
+        # where an object was is where the loaded map had it: Gaussians this run added to it may
+        # already lie at its new place (a sofa moved half its length along the wall is still
+        # associated with its old self until the evidence deletes it)
+        old_rows = state.gaussians.select(torch.arange(min(frozen_rows, len(state.gaussians))))
         for oid in ids:
             if oid not in state.objects:
                 continue
             o = state.objects[oid]
-            center, lo, hi, _ = object_extents(state.gaussians, oid)
+            g_old = state.gaussians
+            if int((old_rows.object_ids == oid).sum()) >= self.cfg.min_judged_gaussians:
+                g_old = old_rows
+            center, lo, hi, _ = object_extents(g_old, oid)
             gone.append(
                 Disappearance(
                     oid,
@@ -780,7 +787,7 @@ class ChangeDetector:
                     frame_index,
                     timestamp,
                     hi - lo,
-                    object_color(state.gaussians, oid),
+                    object_color(g_old, oid),
                     kids_of.get(oid, ()),
                 )  # fmt: skip
             )

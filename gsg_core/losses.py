@@ -33,11 +33,65 @@ class LossTerms:
     feature: torch.Tensor
 
 
+def _window_pass(t: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    """The separable Gaussian window ``g`` [k] over [1,n,H,W]: a row pass then a column pass,
+    zero padding, 'same' size. ``g`` is symmetric, so this is also its own adjoint."""
+    n, k = t.shape[1], g.numel()
+    pad = k // 2
+    t = F.conv2d(t, g.view(1, 1, 1, k).expand(n, 1, 1, k), padding=(0, pad), groups=n)
+    return F.conv2d(t, g.view(1, 1, k, 1).expand(n, 1, k, 1), padding=(pad, 0), groups=n)
+
+
+def _ssim_terms(x: torch.Tensor, y: torch.Tensor, g: torch.Tensor):
+    """Local statistics of [C,H,W] images: (mu_x, mu_y, A1, A2, B1, B2), SSIM = A1 A2 / (B1 B2)."""
+    c = x.shape[0]
+    t = _window_pass(torch.cat([x, y, x * x, y * y, x * y])[None], g)
+    mu_x, mu_y, exx, eyy, exy = t[0].split(c)
+    a1 = 2 * mu_x * mu_y + SSIM_C1
+    a2 = 2 * (exy - mu_x * mu_y) + SSIM_C2
+    b1 = mu_x * mu_x + mu_y * mu_y + SSIM_C1
+    b2 = (exx - mu_x * mu_x) + (eyy - mu_y * mu_y) + SSIM_C2
+    return mu_x, mu_y, a1, a2, b1, b2
+
+
+class _SSIMWithTarget(torch.autograd.Function):
+    """Mean SSIM of x [C,H,W] against a fixed target y, with the analytic gradient in x.
+
+    With the window's statistics as the variables, S = A1 A2 / (B1 B2) has
+    dS/dmu_x = S (2 mu_y / A1 - 2 mu_y / A2 - 2 mu_x / B1 + 2 mu_x / B2),
+    dS/dE[x^2] = -S / B2 and dS/dE[xy] = 2 S / A2; the gradient in x is the window applied to
+    those three maps (the window is its own adjoint), combined with 1, 2x and y. One window pass
+    over 3C maps instead of autograd's pass over all 5C statistics and its elementwise graph.
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, y: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+        mu_x, mu_y, a1, a2, b1, b2 = _ssim_terms(x, y, g)
+        s = (a1 * a2) / (b1 * b2)
+        ctx.save_for_backward(x, y, g, mu_x, mu_y, a1, a2, b1, b2, s)
+        return s.mean()
+
+    @staticmethod
+    def backward(ctx, grad_out: torch.Tensor):
+        x, y, g, mu_x, mu_y, a1, a2, b1, b2, s = ctx.saved_tensors
+        k = grad_out / s.numel()
+        ks = k * s
+        d_mu = ks * (2 * mu_y / a1 - 2 * mu_y / a2 - 2 * mu_x / b1 + 2 * mu_x / b2)
+        d_exx = -ks / b2
+        d_exy = 2 * ks / a2
+        c = x.shape[0]
+        t = _window_pass(torch.cat([d_mu, d_exx, d_exy])[None], g)[0]
+        w_mu, w_exx, w_exy = t.split(c)
+        return w_mu + 2 * x * w_exx + y * w_exy, None, None
+
+
 def fast_ssim(
     a: torch.Tensor, b: torch.Tensor, window: int = 11, sigma: float = 1.5
 ) -> torch.Tensor:
     """Mean SSIM of [H,W,C] (or [H,W]) images, equal to gsg_core.metrics.ssim: the separable
-    Gaussian window as a row pass then a column pass, zero padding, 'same' size."""
+    Gaussian window as a row pass then a column pass, zero padding, 'same' size. When only ``a``
+    needs a gradient (a render against an observation) the backward is analytic
+    (``_SSIMWithTarget``)."""
     if a.shape != b.shape:
         raise ShapeError(f"ssim: shapes differ {list(a.shape)} vs {list(b.shape)}")
     if a.ndim == 2:
@@ -45,17 +99,11 @@ def fast_ssim(
     if a.ndim != 3:
         raise ShapeError(f"ssim: expected an [H,W] or [H,W,C] image, got {list(a.shape)}")
     x, y = a.permute(2, 0, 1), b.permute(2, 0, 1)  # [C,H,W]
-    c = x.shape[0]
-    stats = torch.cat([x, y, x * x, y * y, x * y])[None]  # [1,5C,H,W]
     g = gaussian_window(window, sigma, x.dtype, x.device)
-    n, pad = 5 * c, window // 2
-    t = F.conv2d(stats, g.view(1, 1, 1, window).expand(n, 1, 1, window), padding=(0, pad), groups=n)
-    t = F.conv2d(t, g.view(1, 1, window, 1).expand(n, 1, window, 1), padding=(pad, 0), groups=n)
-    mu_x, mu_y, exx, eyy, exy = t[0].split(c)
-    sxx, syy, sxy = exx - mu_x * mu_x, eyy - mu_y * mu_y, exy - mu_x * mu_y
-    num = (2 * mu_x * mu_y + SSIM_C1) * (2 * sxy + SSIM_C2)
-    den = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (sxx + syy + SSIM_C2)
-    return (num / den).mean()
+    if not b.requires_grad:
+        return _SSIMWithTarget.apply(x.contiguous(), y.contiguous(), g)
+    mu_x, mu_y, a1, a2, b1, b2 = _ssim_terms(x, y, g)
+    return ((a1 * a2) / (b1 * b2)).mean()
 
 
 def photometric_loss(

@@ -453,3 +453,22 @@ def test_new_object_fragments_are_merged_into_one_appearance():
     assert out[5] == (2, 0.2)  # the earliest frame of the group
     assert table[5].n_obs == 2 and 6 not in table
     assert int((g.object_ids == 5).sum()) == 20 and int((g.object_ids == 6).sum()) == 0
+
+
+def test_a_deleted_object_is_reported_where_the_loaded_map_had_it():
+    from gsg_core.changes import ChangeDetector
+
+    # object 3: 10 loaded Gaussians at x = 0, then 10 added by the update at x = 0.6 (its new
+    # place, associated with it before the evidence deleted it)
+    g = _gaussians_at({3: (0.0, 0.0, 0.5), 4: (2.0, 0.0, 0.5)})
+    g = g.cat(_gaussians_at({3: (0.6, 0.0, 0.5)}))
+    state = SimpleNamespace(gaussians=g, objects=_table({3: "sofa", 4: "lamp"}), keyframes=[1])
+    det = ChangeDetector(UpdateConfig(), renderer=None)
+    gone, before = det._delete([3], 7, 0.7, state, None, frozen_rows=20)
+    assert before == 10 and [d.object_id for d in gone] == [3]
+    assert gone[0].center == pytest.approx([0.0, 0.0, 0.5], abs=1e-6)
+    assert 3 not in state.objects and len(state.gaussians) == 10 and state.keyframes == []
+    # without loaded rows of it (within one run), all its Gaussians count
+    state = SimpleNamespace(gaussians=g, objects=_table({3: "sofa", 4: "lamp"}), keyframes=[])
+    gone, _ = ChangeDetector(UpdateConfig(), renderer=None)._delete([3], 7, 0.7, state, None, 0)
+    assert gone[0].center == pytest.approx([0.3, 0.0, 0.5], abs=1e-6)

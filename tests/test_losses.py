@@ -77,3 +77,12 @@ def test_fast_ssim_equals_the_metric_and_its_gradient() -> None:
     assert torch.allclose(g1, g2, rtol=1e-8, atol=1e-12)
     d = torch.rand(9, 7, generator=g, dtype=torch.float64)
     assert math.isclose(float(fast_ssim(d, d * 0.5)), float(ssim(d, d * 0.5)), rel_tol=1e-10)
+    # the analytic backward (fixed target) by gradcheck, and the autograd path when the target
+    # needs a gradient too
+    x = torch.rand(12, 10, 2, generator=g, dtype=torch.float64, requires_grad=True)
+    y = torch.rand(12, 10, 2, generator=g, dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda t: fast_ssim(t, y), (x,))
+    y.requires_grad_(True)
+    gx, gy = torch.autograd.grad(fast_ssim(x, y), (x, y))
+    hx, hy = torch.autograd.grad(ssim(x, y), (x, y))
+    assert torch.allclose(gx, hx, atol=1e-12) and torch.allclose(gy, hy, atol=1e-12)

@@ -17,7 +17,6 @@ SCENE = ["--set", "source.preset=small", "--set", "source.frames=6", "--set", "s
          "--set", "mapping.iterations=4"]  # fmt: skip
 
 
-@pytest.mark.slow
 class _EventRecorder:
     """A plugin implementing the run-phase hook gsg_change_event."""
 
@@ -29,6 +28,7 @@ class _EventRecorder:
         self.events.append(event)
 
 
+@pytest.mark.slow
 def test_update_writes_map2_and_changes(tmp_path, capsys):
     m1, m2 = tmp_path / "m1", tmp_path / "m2"
     assert main(["-q", "run", *SCENE, "--out", str(m1)]) == 0
@@ -106,3 +106,25 @@ def test_run_detects_changes_within_one_sequence(tmp_path, capsys):
     m2 = tmp_path / "m2"
     assert main(["-q", "run", *WITHIN, "--set", "source.visit=before", "--out", str(m2)]) == 0
     assert not (m2 / "changes.jsonl").exists()
+
+
+@pytest.mark.slow
+def test_bench_dynamic_reports_its_numbers(tmp_path, capsys):
+    args = ["-q", "bench", "dynamic", "--scenes", "1", "--frames", "6", "--width", "96",
+            "--height", "72", "--set", "mapping.iterations=4", "--set", "mapping.final_iterations=20",
+            "--out", str(tmp_path / "d"), "--json"]  # fmt: skip
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["setup"]["width"] == 96 and out["setup"]["scenes"] == 1
+    # scene 0 gets the default edits: 3 disappear, 3 relocate, 2 appear, plus an asset moved
+    # with its contents (each moved object a relocation)
+    assert out["changes"]["disappear"] == 3 and out["changes"]["appear"] == 2
+    assert out["changes"]["relocate"] >= 4
+    assert out["changes_total"] == sum(out["changes"].values())
+    for k, v in out["success_rate"].items():
+        assert v is None or 0.0 <= v <= 1.0, k
+    assert out["false_events"] == sum(s["false_events"] for s in out["per_scene"])
+    assert out["ate_before_m"] > 0.01  # the second visit's poses drift
+    assert out["unaffected_objects_changed"] == 0
+    assert set(out["targets"]) >= {"total_success", "false_events_per_scene", "ate_after_m"}
+    assert (tmp_path / "d" / "scene00" / "map2" / "changes.jsonl").is_file()
