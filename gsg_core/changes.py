@@ -53,7 +53,14 @@ import torch.nn.functional as F
 
 from gsg_core.atomic import atomic_write_text
 from gsg_core.errors import ShapeError
-from gsg_core.gaussians import Gaussians, ObjectTable, object_color, object_extents
+from gsg_core.gaussians import (
+    Gaussians,
+    ObjectTable,
+    object_brightness,
+    object_chroma_histogram,
+    object_color,
+    object_extents,
+)
 from gsg_core.metrics import ssim
 
 log = logging.getLogger(__name__)
@@ -106,6 +113,10 @@ class UpdateConfig:
     """Disappeared + appeared objects whose mean-colour chromaticities rgb/(r+g+b) differ by more
     than this (L2) are two objects, not one moved (gsg; 0 = off): with label-only features every
     object of one label looks the same, so a removed book and a newly placed one were merged."""
+    moved_max_histogram: float = 0.0
+    """... and their chromaticity histograms within this Hellinger distance (0 = not used)."""
+    moved_max_brightness_ratio: float = 0.0
+    """... and their median brightnesses within this factor (0 = not used)."""
     carried_distance: float = 0.3
     """An object that stood on an asset which moved is 'moved' with it when a new object of its
     label (and feature, colour) lies within this distance (metres) of its old centre shifted by
@@ -344,6 +355,19 @@ class ObjectChange:
     """Extent [3] of the object's box (bbox_max - bbox_min), for telling same-looking objects apart."""
     color: np.ndarray | None = None
     """Opacity-weighted mean colour [3] of its Gaussians (gsg_core.gaussians.object_color)."""
+    chroma_hist: np.ndarray | None = None
+    """Histogram of its Gaussians' chromaticities (gsg_core.gaussians.object_chroma_histogram)."""
+    brightness: float | None = None
+    """Median brightness of its Gaussians (gsg_core.gaussians.object_brightness)."""
+
+
+def colour_fields(gaussians: Gaussians, obj_id: int) -> dict:
+    """The colour fields of an ObjectChange for one object: color, chroma_hist, brightness."""
+    return {
+        "color": object_color(gaussians, obj_id),
+        "chroma_hist": object_chroma_histogram(gaussians, obj_id),
+        "brightness": object_brightness(gaussians, obj_id),
+    }
 
 
 @dataclass
@@ -376,7 +400,7 @@ def collect_appearances(
         center, lo, hi, cnt = object_extents(gaussians, oid)
         if o.n_obs >= cfg.min_appeared_observations and cnt >= cfg.min_object_gaussians:
             out.append(Appearance(oid, o.label, center, o.feature.copy(), fi, ts, hi - lo,
-                                  object_color(gaussians, oid)))  # fmt: skip
+                                  **colour_fields(gaussians, oid)))  # fmt: skip
     return out
 
 
@@ -406,6 +430,34 @@ def chroma_distance(a: np.ndarray | None, b: np.ndarray | None) -> float:
     return float(np.linalg.norm(np.asarray(a) / sa - np.asarray(b) / sb))
 
 
+def histogram_distance(a: np.ndarray | None, b: np.ndarray | None) -> float:
+    """Hellinger distance sqrt(1 - sum sqrt(a b)) of two normalised histograms, in [0, 1]; 0 when
+    either is unknown."""
+    if a is None or b is None:
+        return 0.0
+    return float(np.sqrt(max(0.0, 1.0 - float(np.sum(np.sqrt(np.asarray(a) * np.asarray(b)))))))
+
+
+def brightness_ratio(a: float | None, b: float | None) -> float:
+    """max/min of two brightnesses (>= 1); 1 when either is unknown or black."""
+    if a is None or b is None or min(a, b) <= 1e-6:
+        return 1.0
+    return max(a, b) / min(a, b)
+
+
+def looks_alike(g: ObjectChange, a: ObjectChange, max_chroma: float = 0.0,
+                max_histogram: float = 0.0, max_brightness_ratio: float = 0.0) -> bool:  # fmt: skip
+    """The colour tests of a move (each off at 0): mean chromaticities within ``max_chroma``,
+    chromaticity histograms within ``max_histogram`` (:func:`histogram_distance`), median
+    brightnesses within a factor ``max_brightness_ratio``."""
+    return (
+        (max_chroma <= 0 or chroma_distance(g.color, a.color) <= max_chroma)
+        and (max_histogram <= 0 or histogram_distance(g.chroma_hist, a.chroma_hist) <= max_histogram)
+        and (max_brightness_ratio <= 0
+             or brightness_ratio(g.brightness, a.brightness) <= max_brightness_ratio)
+    )  # fmt: skip
+
+
 def _cos(a: np.ndarray, b: np.ndarray) -> float:
     na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
     if na == 0 or nb == 0:
@@ -418,10 +470,11 @@ def merge_moves(
     new: list[Appearance],
     min_similarity: float,
     max_chroma: float = 0.0,
+    max_histogram: float = 0.0,
+    max_brightness_ratio: float = 0.0,
 ) -> tuple[list[tuple[Disappearance, Appearance]], list[Disappearance], list[Appearance]]:
     """Pair disappearances with appearances of the same label and feature cosine >= threshold
-    (and, with ``max_chroma`` > 0, mean-colour chromaticities within that distance:
-    :func:`chroma_distance`; a moved object keeps its colour).
+    that pass the colour tests of :func:`looks_alike` (a moved object keeps its colours).
 
     Greedy by highest cosine (to 3 decimals); among equals a pair whose box sizes clearly differ
     (:func:`size_difference` above ``SIZE_CLEARLY_DIFFERENT``: a moved object keeps its size, while
@@ -439,7 +492,8 @@ def merge_moves(
                 continue
             s = _cos(g.feature, a.feature)
             chroma = chroma_distance(g.color, a.color)
-            if s >= min_similarity and (max_chroma <= 0 or chroma <= max_chroma):
+            if s >= min_similarity and looks_alike(g, a, max_chroma, max_histogram,
+                                                   max_brightness_ratio):  # fmt: skip
                 dist = float(np.linalg.norm(np.asarray(g.center) - np.asarray(a.center)))
                 clearly_other = size_difference(g.size, a.size) > SIZE_CLEARLY_DIFFERENT
                 cands.append((-round(s, 3), clearly_other, round(chroma, 2), dist, i, j))
@@ -466,8 +520,12 @@ def _pair_ok(g: ObjectChange, a: ObjectChange, cfg: UpdateConfig) -> bool:
     return (
         g.label == a.label
         and _cos(g.feature, a.feature) >= cfg.moved_feature_similarity
-        and (cfg.moved_max_chroma <= 0 or chroma_distance(g.color, a.color) <= cfg.moved_max_chroma)
+        and looks_alike(g, a, *_colour_limits(cfg))
     )
+
+
+def _colour_limits(cfg: UpdateConfig) -> tuple[float, float, float]:
+    return cfg.moved_max_chroma, cfg.moved_max_histogram, cfg.moved_max_brightness_ratio
 
 
 def merge_carried(
@@ -493,7 +551,7 @@ def merge_carried(
     remaining appearances, ids of children still in the map that must be deleted).
     """
     asset_pairs, _, _ = merge_moves([g for g in gone if g.children], new,
-                                    cfg.moved_feature_similarity, cfg.moved_max_chroma)  # fmt: skip
+                                    cfg.moved_feature_similarity, *_colour_limits(cfg))  # fmt: skip
     pairs = list(asset_pairs)
     used = {id(x) for p in asset_pairs for x in p}
     gone_by_id = {g.object_id: g for g in gone}
@@ -512,7 +570,7 @@ def merge_carried(
                 if cnt == 0:
                     continue
                 d = Disappearance(cid, o.label, center, o.feature.copy(), a.frame, a.timestamp,
-                                  hi - lo, object_color(state.gaussians, cid))  # fmt: skip
+                                  hi - lo, **colour_fields(state.gaussians, cid))  # fmt: skip
             target = np.asarray(d.center) + shift
             near = [
                 (float(np.linalg.norm(np.asarray(c.center) - target)), j)
@@ -558,7 +616,7 @@ def finalize_events(
         rows_before = int(torch.isin(state.gaussians.object_ids[:frozen_rows], ids_t).sum())
         state.gaussians = delete_objects(state.gaussians, state.objects, stale)
     pairs, lone_gone, lone_new = merge_moves(gone, new, cfg.moved_feature_similarity,
-                                             cfg.moved_max_chroma)  # fmt: skip
+                                             *_colour_limits(cfg))  # fmt: skip
     gaussians, objects = state.gaussians, state.objects
     events: list[ChangeEvent] = []
     for g, a in carried + pairs:
@@ -787,8 +845,8 @@ class ChangeDetector:
                     frame_index,
                     timestamp,
                     hi - lo,
-                    object_color(g_old, oid),
-                    kids_of.get(oid, ()),
+                    children=kids_of.get(oid, ()),
+                    **colour_fields(g_old, oid),
                 )  # fmt: skip
             )
             self.log.forget(oid)

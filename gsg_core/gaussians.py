@@ -185,6 +185,32 @@ def object_color(gaussians: Gaussians, obj_id: int) -> np.ndarray | None:
     return (c * w[:, None]).sum(0) / max(float(w.sum()), 1e-12)
 
 
+def object_chroma_histogram(gaussians: Gaussians, obj_id: int, bins: int = 8) -> np.ndarray | None:
+    """Opacity-weighted histogram [bins*bins] (sums to 1) of one object's Gaussian colours over the
+    chromaticity plane (r, g) / (r + g + b); None when it has no Gaussians. Where the mean colour
+    of two objects agrees, their mix of colours (a two-tone book) may not."""
+    sel = gaussians.object_ids == obj_id
+    if not bool(sel.any()):
+        return None
+    w = gaussians.opacities[sel].detach().cpu().double().numpy()
+    c = gaussians.colors[sel].detach().cpu().double().clamp(0, 1).numpy()
+    ch = c[:, :2] / np.maximum(c.sum(1, keepdims=True), 1e-6)
+    h, _, _ = np.histogram2d(ch[:, 0], ch[:, 1], bins=bins, range=[[0, 1], [0, 1]], weights=w)
+    return (h / max(float(h.sum()), 1e-12)).ravel()
+
+
+def object_brightness(gaussians: Gaussians, obj_id: int) -> float | None:
+    """Opacity-weighted median of mean(r, g, b) over one object's Gaussians (None without any)."""
+    sel = gaussians.object_ids == obj_id
+    if not bool(sel.any()):
+        return None
+    w = gaussians.opacities[sel].detach().cpu().double().numpy()
+    b = gaussians.colors[sel].detach().cpu().double().clamp(0, 1).mean(1).numpy()
+    order = np.argsort(b)
+    cw = np.cumsum(w[order])
+    return float(b[order][np.searchsorted(cw, 0.5 * cw[-1])])
+
+
 def object_extents(
     gaussians: Gaussians, obj_id: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:

@@ -19,6 +19,7 @@ from gsg_core.changes import (
     ObjectEvidence,
     UpdateConfig,
     chroma_distance,
+    colour_fields,
     delete_objects,
     erode,
     finalize_events,
@@ -268,6 +269,39 @@ def test_merge_moves_uses_the_colour_of_same_label_objects():
     # without the colour rule the nearer box and the other book are taken
     pairs, _, _ = merge_moves(gone, new, 0.9)
     assert sorted((p[0].object_id, p[1].object_id) for p in pairs) == [(1, 7), (2, 9)]
+
+
+def test_colour_histograms_and_brightness_tell_same_coloured_objects_apart():
+    from gsg_core.changes import brightness_ratio, histogram_distance, looks_alike
+    from gsg_core.gaussians import object_brightness, object_chroma_histogram
+
+    # object 1: half red, half green Gaussians; object 2: all of the mean colour (yellowish);
+    # object 3: object 1 twice as bright
+    red, green = torch.tensor([0.6, 0.1, 0.1]), torch.tensor([0.1, 0.6, 0.1])
+    g = _gaussians_at({1: (0, 0, 0), 2: (1, 0, 0), 3: (2, 0, 0)})
+    g.opacity_logits[:] = 5.0
+    g.colors[:5], g.colors[5:10] = red, green
+    g.colors[10:20] = (red + green) / 2
+    g.colors[20:25], g.colors[25:30] = red / 2, green / 2
+    h1, h2, h3 = (object_chroma_histogram(g, i) for i in (1, 2, 3))
+    assert h1.shape == (64,) and h1.sum() == pytest.approx(1.0)
+    assert histogram_distance(h1, h3) == pytest.approx(0.0, abs=1e-9)  # chromaticity only
+    # disjoint histograms are as far apart as can be
+    assert histogram_distance(h1, h2) == pytest.approx(1.0)
+    assert histogram_distance(None, h1) == 0.0
+    b1, b3 = object_brightness(g, 1), object_brightness(g, 3)
+    assert b1 == pytest.approx(0.8 / 3, rel=1e-5) and brightness_ratio(b1, b3) == pytest.approx(2.0)
+    f = np.array([1.0, 0.0])
+    d1 = Disappearance(1, "book", np.zeros(3), f, 0, 0.0, **colour_fields(g, 1))
+    a2 = Appearance(2, "book", np.zeros(3), f, 1, 0.1, **colour_fields(g, 2))
+    a3 = Appearance(3, "book", np.zeros(3), f, 1, 0.1, **colour_fields(g, 3))
+    # the mean colours agree (the chroma rule passes both); the histogram rule tells 2 apart,
+    # the brightness rule 3
+    assert looks_alike(d1, a2, max_chroma=0.08) and looks_alike(d1, a3, max_chroma=0.08)
+    assert not looks_alike(d1, a2, max_histogram=0.5) and looks_alike(d1, a3, max_histogram=0.5)
+    assert not looks_alike(d1, a3, max_brightness_ratio=1.7)
+    pairs, _, _ = merge_moves([d1], [a2, a3], 0.9, 0.08, 0.5, 1.7)
+    assert pairs == []
 
 
 def test_merge_moves_noisy_sizes_of_one_size_fall_back_to_distance():
