@@ -111,9 +111,11 @@ class TrackingConfig:
     where the first-order image model stalls, e.g. on coarse maps of untextured scenes)."""
     jacobian_every: int = 1
     """Gauss-Newton: reuse the Jacobian for this many steps (a rejected step refreshes it first)."""
-    downsample: int = 1
+    downsample: int = 0
     """Refine on the observation reduced by this integer factor (blocks of k x k pixels), rendered
-    with the intrinsics scaled to match; 1 = full resolution."""
+    with the intrinsics scaled to match; 1 = full resolution; 0 = the largest factor that keeps
+    the image at least 160 px wide (at 320x240 half resolution was as accurate, 0.49 against
+    0.48 cm, at half the time; at 160x120 it was worse, 1.05 against 0.93 cm)."""
     irls_eps_color: float = 0.01
     """Gauss-Newton: colour residuals below this get the IRLS weight of this value (L1 near 0)."""
     irls_eps_depth: float = 0.005
@@ -141,9 +143,10 @@ class TrackingConfig:
     frame applied to the previous refined pose (removes drift accumulated before that frame)."""
 
     def __post_init__(self) -> None:
-        for name in ("jacobian_every", "downsample"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"tracking.{name} must be >= 1, got {getattr(self, name)}")
+        if self.jacobian_every < 1:
+            raise ConfigError(f"tracking.jacobian_every must be >= 1, got {self.jacobian_every}")
+        if self.downsample < 0:
+            raise ConfigError(f"tracking.downsample must be >= 0 (0 = auto), got {self.downsample}")
 
 
 @dataclass
@@ -294,6 +297,10 @@ def _check_obs(camera: Camera, rgb: torch.Tensor, depth: torch.Tensor) -> None:
         )
 
 
+AUTO_DOWNSAMPLE_WIDTH = 160
+"""``downsample: 0`` reduces the image by the largest factor that keeps it this wide."""
+
+
 def downsample_observation(
     camera: Camera, rgb: torch.Tensor, depth: torch.Tensor, k: int
 ) -> tuple[Camera, torch.Tensor, torch.Tensor]:
@@ -335,7 +342,8 @@ def refine_pose(
     :mod:`gsg_core.rendering`. Returns the best pose found (see the module docstring).
     """
     _check_obs(camera, rgb, depth)
-    camera, rgb, depth = downsample_observation(camera, rgb, depth, cfg.downsample)
+    k = cfg.downsample or max(1, camera.width // AUTO_DOWNSAMPLE_WIDTH)
+    camera, rgb, depth = downsample_observation(camera, rgb, depth, k)
     init = np.asarray(init_pose, dtype=np.float64)
     g = gaussians.detach()
     if cfg.method == "adam":

@@ -286,6 +286,6 @@ def test_bad_tracking_settings_name_the_key():
     from gsg_core.errors import ConfigError
 
     with pytest.raises(ConfigError, match="tracking.downsample"):
-        TrackingConfig(downsample=0)
+        TrackingConfig(downsample=-1)
     with pytest.raises(ConfigError, match="tracking.jacobian_every"):
         TrackingConfig(jacobian_every=0)

@@ -59,13 +59,10 @@ def run_scene(
     from gsg_core.updater import run_update
 
     vis = max(10, round(200 * width * height / (320 * 240)))  # delta_pix scaled to the image
-    # pose refinement on blocks of pixels above 160 px wide: as accurate (0.45-0.49 cm per frame
-    # on a 320x240 scene at full and half resolution) at a quarter of the renders' pixels
-    track_ds = max(1, width // 160)
     base = [
         "source.type=synthetic", f"source.preset={preset}", f"source.seed={index}",
         f"source.frames={frames}", f"source.width={width}", f"source.height={height}",
-        f"mapping.visible_pixels={vis}", f"tracking.downsample={track_ds}", *extra,
+        f"mapping.visible_pixels={vis}", *extra,
     ]  # fmt: skip
     t0 = time.perf_counter()
     cfg1 = load_run_config(None, [*base, "source.visit=before"])
