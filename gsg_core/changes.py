@@ -86,8 +86,10 @@ class UpdateConfig:
     occlusion_tolerance: float = 0.05
     """A mask pixel is occluded by the map when the full render is nearer than the object by more
     than this (metres)."""
-    visible_fraction: float = 0.5
-    """An object is judged only when at least this fraction of its mask is not occluded by the map."""
+    visible_fraction: float = 0.35
+    """An object is judged only when at least this fraction of its mask is not occluded by the map
+    (0.5 left a removed cup behind a newly placed vase unjudged after one 'changed' vote: 43 % and
+    36 % of its mask were visible in later frames; benchmark scene 6)."""
     min_pixels: int = 30
     """Fewer comparable pixels than this: no verdict for the object in this frame."""
     depth_tolerance: float = 0.05
@@ -113,10 +115,12 @@ class UpdateConfig:
     """Disappeared + appeared objects whose mean-colour chromaticities rgb/(r+g+b) differ by more
     than this (L2) are two objects, not one moved (gsg; 0 = off): with label-only features every
     object of one label looks the same, so a removed book and a newly placed one were merged."""
-    moved_max_histogram: float = 0.0
-    """... and their chromaticity histograms within this Hellinger distance (0 = not used)."""
+    moved_max_histogram: float = 0.5
+    """... and their chromaticity histograms within this Hellinger distance (0 = not used; see
+    docs/dynamic.md for how 0.5 was chosen and checked)."""
     moved_max_brightness_ratio: float = 0.0
-    """... and their median brightnesses within this factor (0 = not used)."""
+    """... and their median brightnesses within this factor (0 = not used: 1.7 helped on the four
+    benchmark scenes it was chosen on and cost one change on the six others)."""
     carried_distance: float = 0.3
     """An object that stood on an asset which moved is 'moved' with it when a new object of its
     label (and feature, colour) lies within this distance (metres) of its old centre shifted by
