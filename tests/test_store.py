@@ -124,7 +124,10 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
     recs = json.loads((out / "objects.json").read_text())
     assert [r["id"] for r in recs] == [1, 2]
     sel = gs.object_ids == 2
-    np.testing.assert_allclose(recs[1]["center"], gs.means[sel].double().mean(0).numpy(), atol=1e-6)
+    pts = gs.means[sel].double().numpy()
+    box = np.percentile(pts, [2.0, 98.0], axis=0) if len(pts) >= 10 else (pts.min(0), pts.max(0))
+    np.testing.assert_allclose(recs[1]["center"], (box[0] + box[1]) / 2, atol=1e-6)  # box middle
+    np.testing.assert_allclose(recs[1]["bbox_min"], box[0], atol=1e-6)
     assert recs[1]["n_gaussians"] == int(sel.sum()) and recs[1]["label"] == "table"
     assert set(recs[0]) >= {
         "id",
