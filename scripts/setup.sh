@@ -14,3 +14,9 @@ fi
 .venv/bin/python -m pip install -q ${GSG_TORCH:-torch torchvision}
 .venv/bin/python -m pip install -q -e ".[all]"
 .venv/bin/python -c "import torch, gsg_core; print('gsg', gsg_core.__version__, 'with torch', torch.__version__)" >&2
+# compile and cache the numba kernels now (renderer, optimiser) with a tiny run, so that the first
+# real run does not spend ~35 s compiling them
+WARM=$(mktemp -d)
+.venv/bin/gsg -q run --set source.frames=2 --set source.width=64 --set source.height=48 \
+  --set mapping.final_iterations=2 --out "$WARM/map" >/dev/null
+rm -rf "$WARM"
