@@ -296,6 +296,16 @@ def delete_objects(gaussians: Gaussians, objects: ObjectTable, ids: Iterable[int
     return gaussians.select(~drop)
 
 
+def delete_from_state(state, ids: list[int], frozen_rows: int = 0) -> int:
+    """:func:`delete_objects` on ``state.gaussians`` / ``state.objects`` in place; returns how many
+    of the deleted Gaussians lay in the first ``frozen_rows`` rows (the caller's frozen count
+    shrinks by that)."""
+    ids_t = torch.tensor(ids, dtype=state.gaussians.object_ids.dtype)
+    before = int(torch.isin(state.gaussians.object_ids[:frozen_rows], ids_t).sum())
+    state.gaussians = delete_objects(state.gaussians, state.objects, ids)
+    return before
+
+
 def relabel_object(gaussians: Gaussians, objects: ObjectTable, new_id: int, old_id: int) -> None:
     """Give object ``new_id`` the id ``old_id`` (a 'moved' merge): its Gaussians and its table entry.
 
@@ -614,11 +624,7 @@ def finalize_events(
     then id. Returns (events, how many deleted Gaussians lay in the first ``frozen_rows`` rows).
     """
     carried, gone, new, stale = merge_carried(gone, new, state, cfg)
-    rows_before = 0
-    if stale:
-        ids_t = torch.tensor(stale, dtype=state.gaussians.object_ids.dtype)
-        rows_before = int(torch.isin(state.gaussians.object_ids[:frozen_rows], ids_t).sum())
-        state.gaussians = delete_objects(state.gaussians, state.objects, stale)
+    rows_before = delete_from_state(state, stale, frozen_rows) if stale else 0
     pairs, lone_gone, lone_new = merge_moves(gone, new, cfg.moved_feature_similarity,
                                              *_colour_limits(cfg))  # fmt: skip
     gaussians, objects = state.gaussians, state.objects
@@ -831,7 +837,10 @@ class ChangeDetector:
         # where an object was is where the loaded map had it: Gaussians this run added to it may
         # already lie at its new place (a sofa moved half its length along the wall is still
         # associated with its old self until the evidence deletes it)
-        old_rows = state.gaussians.select(torch.arange(min(frozen_rows, len(state.gaussians))))
+        loaded_ids = state.gaussians.object_ids[:frozen_rows]
+        old_rows = state.gaussians.select(
+            torch.isin(loaded_ids, torch.tensor(ids, dtype=loaded_ids.dtype)).nonzero()[:, 0]
+        )
         for oid in ids:
             if oid not in state.objects:
                 continue
@@ -854,8 +863,6 @@ class ChangeDetector:
                 )  # fmt: skip
             )
             self.log.forget(oid)
-        ids_t = torch.tensor(ids, dtype=state.gaussians.object_ids.dtype)
-        before = int(torch.isin(state.gaussians.object_ids[:frozen_rows], ids_t).sum())
-        state.gaussians = delete_objects(state.gaussians, state.objects, ids)
+        before = delete_from_state(state, ids, frozen_rows)
         state.keyframes.clear()  # old views must not resurrect the deleted geometry
         return gone, before

@@ -175,13 +175,22 @@ class ObjectTable:
         return np.stack([self.objects[i].feature for i in ids]).astype(np.float32)
 
 
-def object_color(gaussians: Gaussians, obj_id: int) -> np.ndarray | None:
-    """Opacity-weighted mean colour [3] of one object's Gaussians (None when it has none)."""
+def _weighted_colours(gaussians: Gaussians, obj_id: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(colours [n,3] clamped to [0,1], opacities [n]) of one object's Gaussians, float64; None
+    when it has none."""
     sel = gaussians.object_ids == obj_id
     if not bool(sel.any()):
         return None
-    w = gaussians.opacities[sel].detach().cpu().double().numpy()
     c = gaussians.colors[sel].detach().cpu().double().clamp(0, 1).numpy()
+    return c, gaussians.opacities[sel].detach().cpu().double().numpy()
+
+
+def object_color(gaussians: Gaussians, obj_id: int) -> np.ndarray | None:
+    """Opacity-weighted mean colour [3] of one object's Gaussians (None when it has none)."""
+    cw = _weighted_colours(gaussians, obj_id)
+    if cw is None:
+        return None
+    c, w = cw
     return (c * w[:, None]).sum(0) / max(float(w.sum()), 1e-12)
 
 
@@ -189,11 +198,10 @@ def object_chroma_histogram(gaussians: Gaussians, obj_id: int, bins: int = 8) ->
     """Opacity-weighted histogram [bins*bins] (sums to 1) of one object's Gaussian colours over the
     chromaticity plane (r, g) / (r + g + b); None when it has no Gaussians. Where the mean colour
     of two objects agrees, their mix of colours (a two-tone book) may not."""
-    sel = gaussians.object_ids == obj_id
-    if not bool(sel.any()):
+    cw = _weighted_colours(gaussians, obj_id)
+    if cw is None:
         return None
-    w = gaussians.opacities[sel].detach().cpu().double().numpy()
-    c = gaussians.colors[sel].detach().cpu().double().clamp(0, 1).numpy()
+    c, w = cw
     ch = c[:, :2] / np.maximum(c.sum(1, keepdims=True), 1e-6)
     h, _, _ = np.histogram2d(ch[:, 0], ch[:, 1], bins=bins, range=[[0, 1], [0, 1]], weights=w)
     return (h / max(float(h.sum()), 1e-12)).ravel()
@@ -201,14 +209,14 @@ def object_chroma_histogram(gaussians: Gaussians, obj_id: int, bins: int = 8) ->
 
 def object_brightness(gaussians: Gaussians, obj_id: int) -> float | None:
     """Opacity-weighted median of mean(r, g, b) over one object's Gaussians (None without any)."""
-    sel = gaussians.object_ids == obj_id
-    if not bool(sel.any()):
+    cw = _weighted_colours(gaussians, obj_id)
+    if cw is None:
         return None
-    w = gaussians.opacities[sel].detach().cpu().double().numpy()
-    b = gaussians.colors[sel].detach().cpu().double().clamp(0, 1).mean(1).numpy()
+    c, w = cw
+    b = c.mean(1)
     order = np.argsort(b)
-    cw = np.cumsum(w[order])
-    return float(b[order][np.searchsorted(cw, 0.5 * cw[-1])])
+    cum = np.cumsum(w[order])
+    return float(b[order][np.searchsorted(cum, 0.5 * cum[-1])])
 
 
 def object_extents(

@@ -372,6 +372,7 @@ def _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg) -> Tracking
     )
 
     def at(pose: np.ndarray):
+        """(residuals, error, silhouette, view = (colour, depth, silhouette)) rendered at pose."""
         res, e, sil, color, d_hat = _render_error(
             renderer,
             g,
@@ -381,10 +382,7 @@ def _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg) -> Tracking
             depth,
             cfg,
         )
-        rendered[0] = (color, d_hat, sil)
-        return res, e, sil
-
-    rendered: list = [None]  # colour, depth and silhouette of the last render (image Jacobian)
+        return res, e, sil, (color, d_hat, sil)
 
     def masks(e: torch.Tensor, sil: torch.Tensor, stage_cfg: TrackingConfig):
         valid, inl = tracking_mask(e, sil, depth, stage_cfg)
@@ -407,7 +405,7 @@ def _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg) -> Tracking
         for k in range(6):
             xi = torch.zeros(6, dtype=torch.float64)
             xi[k] = h
-            rk, _, _ = at(pose @ se3_exp(xi).numpy())
+            rk = at(pose @ se3_exp(xi).numpy())[0]
             cols.append((rk - r0) / h)
         return torch.stack(cols, -1)
 
@@ -417,8 +415,7 @@ def _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg) -> Tracking
     stages.append(cfg)
     with torch.no_grad():
         pose = init
-        res, e, sil = at(pose)
-        view = rendered[0]
+        res, e, sil, view = at(pose)
         valid, inl, thr = masks(e, sil, cfg)
         if int(inl.sum()) < cfg.min_pixels:
             return _not_refined(init, t0)
@@ -452,9 +449,9 @@ def _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg) -> Tracking
                     A = H + lam * torch.diag(torch.diag(H).clamp_min(1e-12))
                     delta = -torch.linalg.solve(A, grad)
                     cand = pose @ se3_exp(delta).numpy()
-                    res_c, e_c, sil_c = at(cand)
+                    res_c, e_c, sil_c, view_c = at(cand)
                     if truncated(e_c, sil_c, thr) < cur:
-                        accepted, view_c = True, rendered[0]
+                        accepted = True
                         break
                     if not fresh:
                         J_age = cfg.jacobian_every  # a stale Jacobian failed: refresh, same damping
