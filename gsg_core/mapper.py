@@ -51,6 +51,7 @@ from gsg_core.keyframes import Keyframe, select_keyframes
 from gsg_core.losses import LossTerms, mapping_loss
 from gsg_core.masks import MaskCleanConfig, clean_detections
 from gsg_core.optim import SelectiveAdam
+from gsg_core.prefetch import prefetch
 from gsg_core.types import Camera, Detection, Frame
 
 log = logging.getLogger(__name__)
@@ -158,6 +159,9 @@ class MappingConfig:
     """Stop after this many frames of the source (0 = all)."""
     checkpoint_every: int = 0
     """Save the map every this many frames (0 = only at the end); ``--checkpoint-every`` sets it."""
+    prefetch_frames: int = 8
+    """Frames a background thread reads ahead of the mapper (0 = read in the loop), so that reading
+    or rendering the source overlaps with mapping."""
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.w_geo <= 1.0:
@@ -182,7 +186,7 @@ class MappingConfig:
         if self.final_max_views < 1:
             raise ConfigError(f"mapping.final_max_views must be >= 1, got {self.final_max_views}")
         for name in ("iterations", "iterations_first", "n_keyframes", "max_frames",
-                     "checkpoint_every", "final_iterations"):  # fmt: skip
+                     "checkpoint_every", "final_iterations", "prefetch_frames"):  # fmt: skip
             if getattr(self, name) < 0:
                 raise ConfigError(f"mapping.{name} must be >= 0, got {getattr(self, name)}")
 
@@ -714,7 +718,7 @@ def run_mapping(
                  extra_files=extra)  # fmt: skip
 
     changes = WithinRunChanges(config, comps.renderer) if config.update.detect_changes else None
-    frames = iter(comps.source)
+    reader = frames = prefetch(comps.source, cfg.prefetch_frames)
     if progress is not None:
         frames = progress(frames, total=total, desc="mapping")
     for frame in frames:
@@ -743,6 +747,7 @@ def run_mapping(
                             n_objects=len(state.objects))  # fmt: skip
         if cfg.checkpoint_every and state.frames_mapped % cfg.checkpoint_every == 0:
             save(None)
+    reader.close()  # stops the read-ahead thread after a max_frames break
     if state.frames_mapped == 0:
         raise SourceError(f"the source ({config.source.type}) gave no frames to map")
     t_refine = time.perf_counter()

@@ -46,6 +46,7 @@ from gsg_core.errors import SourceError
 from gsg_core.gaussians import PARAM_NAMES, Gaussians, object_extents
 from gsg_core.geometry import ate_rmse
 from gsg_core.interfaces import source_length
+from gsg_core.prefetch import prefetch
 from gsg_core.tracking import Tracker, frame_tensors
 
 log = logging.getLogger(__name__)
@@ -203,7 +204,7 @@ def run_update(
     gone: list[Disappearance] = []
     born: dict[int, tuple[int, float]] = {}
     src_poses, gt_poses, used_poses, secs = [], [], [], []
-    frames = iter(comps.source)
+    reader = frames = prefetch(comps.source, config.mapping.prefetch_frames)
     if progress is not None:
         frames = progress(frames, total=source_length(comps.source), desc="updating")
     n = 0
@@ -232,6 +233,7 @@ def run_update(
         if frame.gt_pose is not None:
             gt_poses.append(frame.gt_pose)
         n += 1
+    reader.close()  # stops the read-ahead thread after a max_frames break
     if n == 0:
         raise SourceError(f"the source ({config.source.type}) gave no frames")
 

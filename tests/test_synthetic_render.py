@@ -17,9 +17,12 @@ from gsg_plugins.sources.synthetic_raycast import (
     Room,
     cast,
     intersect,
+    quantize,
+    render_frame,
     shade,
+    shade_linear,
 )
-from gsg_plugins.sources.synthetic_textures import Texture
+from gsg_plugins.sources.synthetic_textures import Texture, value_noise, value_noise_numpy
 
 W, H = 64, 48
 K = np.array([[50.0, 0, W / 2], [0, 50.0, H / 2], [0, 0, 1]])
@@ -168,3 +171,71 @@ def test_pose_convention_reprojection_in_two_frames():
             [(iu + 0.5 - K[0, 2]) / K[0, 0] * z, (iv + 0.5 - K[1, 2]) / K[1, 1] * z, z, 1.0]
         )
         assert np.linalg.norm((T @ pc)[:3] - X) < r + 1e-6
+
+
+def _busy_scene():
+    """A box, a sphere and a cylinder in front of the walls: edges and texture everywhere."""
+    prims = [
+        _prim(BOX, [0.5, 0.3, 0.4], [0.3, 0.2, 0.4], 3),
+        _prim(SPHERE, [-0.3, 0.6, 0.5], [0.25, 0.25, 0.25], 4),
+        _prim(CYLINDER, [0.2, -0.5, 0.3], [0.15, 0.15, 0.3], 5),
+    ]
+    for i, p in enumerate(prims):  # fine, high-contrast texture: aliasing shows
+        p.texture = Texture("plain", np.array([[0.8, 0.3, 0.5]]), 0.03, 11 + i)
+    return prims, _room(), look_at_np([-1.2, -1.1, 1.3], [0.3, 0.2, 0.4])
+
+
+def test_antialias_one_sample_is_the_plain_cast():
+    prims, room, T = _busy_scene()
+    ref = shade(cast(prims, room, T, K, W, H), prims, room, Lighting())
+    got = render_frame(prims, room, Lighting(), T, K, W, H, samples=1)
+    np.testing.assert_array_equal(got.rgb, ref.rgb)
+    np.testing.assert_array_equal(got.depth, ref.depth)
+    np.testing.assert_array_equal(got.ids, ref.ids)
+
+
+@pytest.mark.parametrize("samples", [2, 3])
+def test_antialias_colour_is_the_mean_of_sub_pixel_rays_geometry_the_centre_ray(samples):
+    """Reference: one cast per sub-pixel offset (rays shifted by hand), shaded and averaged;
+    depth, ids and incidence must be those of the single ray through each pixel's centre."""
+    prims, room, T = _busy_scene()
+    centre = cast(prims, room, T, K, W, H)
+    c_rgb, c_ids, c_cos = shade_linear(centre, prims, room, Lighting())
+    acc = np.zeros((H, W, 3))
+    base = np.stack(
+        np.broadcast_arrays(
+            ((np.arange(W) + 0.5 - K[0, 2]) / K[0, 0])[None, :],
+            ((np.arange(H) + 0.5 - K[1, 2]) / K[1, 1])[:, None],
+            np.ones((H, W)),
+        ),
+        -1,
+    )
+    for a in range(samples):
+        for b in range(samples):
+            rays = base.copy()
+            rays[..., 0] += ((a + 0.5) / samples - 0.5) / K[0, 0]
+            rays[..., 1] += ((b + 0.5) / samples - 0.5) / K[1, 1]
+            acc += shade_linear(cast(prims, room, T, K, W, H, rays), prims, room, Lighting())[0]
+    got = render_frame(prims, room, Lighting(), T, K, W, H, samples=samples)
+    want = quantize(acc / samples**2)
+    assert np.abs(got.rgb.astype(int) - want.astype(int)).max() <= 1  # float summation order
+    np.testing.assert_allclose(got.depth, centre.depth, rtol=1e-6)
+    np.testing.assert_array_equal(got.ids, c_ids)
+    np.testing.assert_allclose(got.cos_incidence, c_cos, atol=1e-6)
+    # the filter does something: edges and fine texture differ from the centre sample
+    diff = np.abs(got.rgb.astype(int) - quantize(c_rgb).astype(int)).max(-1)
+    assert (diff > 8).mean() > 0.02
+
+
+def test_antialias_rejects_zero_samples():
+    prims, room, T = _busy_scene()
+    with pytest.raises(ValueError, match="samples"):
+        render_frame(prims, room, Lighting(), T, K, W, H, samples=0)
+
+
+def test_value_noise_kernel_matches_numpy_reference():
+    p = np.random.default_rng(3).normal(size=(5000, 3)) * 40.0
+    for seed in (0, 7, 123456):
+        np.testing.assert_array_equal(value_noise(p, seed), value_noise_numpy(p, seed))
+    v = value_noise(p, 7)
+    assert v.min() >= 0.0 and v.max() < 1.0 and v.std() > 0.05

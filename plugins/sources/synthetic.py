@@ -51,6 +51,9 @@ class SyntheticConfig:
     """Focal length y in pixels (null = fx)."""
     fps: float = 30.0
     """Frame rate of the timestamps."""
+    antialias: int = 3
+    """Colour rays per pixel side (s x s, averaged as a camera pixel integrates light; depth and ids
+    from the centre ray); 1 = one ray per pixel, which aliases edges and texture per view."""
     visit: Literal["before", "after", "both"] = "before"
     """before: the scene as built; after: edited, new trajectory; both: one after the other."""
     disappear: int = 0
@@ -95,6 +98,8 @@ class SyntheticConfig:
         for k in ("disappear", "relocate", "appear", "move_assets"):
             if getattr(self, k) < 0:
                 raise ConfigError(f"source.{k}: must be >= 0, got {getattr(self, k)}")
+        if self.antialias < 1:
+            raise ConfigError(f"source.antialias: must be >= 1, got {self.antialias}")
         if self.gt_point_spacing <= 0:
             raise ConfigError(f"source.gt_point_spacing: must be > 0, got {self.gt_point_spacing}")
 
@@ -113,7 +118,6 @@ class SyntheticSource:
     def __init__(self, cfg: SyntheticConfig) -> None:
         from gsg_plugins.sources.synthetic_edits import EditSpec, apply_edits
         from gsg_plugins.sources.synthetic_layout import build_scene
-        from gsg_plugins.sources.synthetic_raycast import pixel_rays
         from gsg_plugins.sources.synthetic_trajectory import loop_trajectory, vio_drift
 
         self.cfg = cfg
@@ -127,7 +131,6 @@ class SyntheticSource:
         fy = cfg.fy if cfg.fy is not None else fx
         self._camera = Camera(fx, fy, cfg.width / 2, cfg.height / 2, cfg.width, cfg.height)
         self.K = self._camera.K
-        self._rays = pixel_rays(self.K, cfg.width, cfg.height)
         edit_seed = cfg.seed + 1 if cfg.edit_seed is None else cfg.edit_seed
         before = build_scene(cfg.preset, cfg.seed)
         self.scene_before = before
@@ -188,15 +191,17 @@ class SyntheticSource:
 
     def render(self, i: int):
         """The noise-free render (synthetic_raycast.Shaded) of frame ``i``."""
-        from gsg_plugins.sources.synthetic_raycast import cast, shade
+        from gsg_plugins.sources.synthetic_raycast import render_frame
 
         vi, j = self._visit_of(i)
         v = self.visits[vi]
         if self._prims[vi] is None:
             self._prims[vi] = (v.scene.primitives(), v.scene.lit_room())
         prims, room = self._prims[vi]
-        rc = cast(prims, room, v.poses[j], self.K, self.cfg.width, self.cfg.height, self._rays)
-        return shade(rc, prims, room, v.scene.lighting)
+        cfg = self.cfg
+        return render_frame(
+            prims, room, v.scene.lighting, v.poses[j], self.K, cfg.width, cfg.height, cfg.antialias
+        )
 
     def frame(self, i: int) -> Frame:
         """Frame ``i`` (random access; the same frame every time)."""

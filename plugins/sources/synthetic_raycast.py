@@ -378,6 +378,19 @@ def _edge_factor(p: Primitive, q: np.ndarray, nl: np.ndarray) -> np.ndarray:
 
 def shade(rc: RayCast, prims: list[Primitive], room: Room, lighting: Lighting) -> Shaded:
     """Deferred shading of a cast frame: albedo x view-independent irradiance."""
+    rgb, ids, cos_inc = shade_linear(rc, prims, room, lighting)
+    return Shaded(quantize(rgb), rc.depth.astype(np.float32), ids, cos_inc)
+
+
+def quantize(rgb: np.ndarray) -> np.ndarray:
+    """[H,W,3] float colour in [0, 1] -> uint8 (rounded, clipped)."""
+    return np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+
+def shade_linear(
+    rc: RayCast, prims: list[Primitive], room: Room, lighting: Lighting
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Shade a cast frame: [H,W,3] float64 colour, [H,W] int32 object ids, [H,W] float32 |cos|."""
     H, W = rc.depth.shape
     flat_prim = rc.prim.reshape(-1)
     pts_all = rc.origin + rc.dirs.reshape(-1, 3) * rc.depth.reshape(-1, 1)
@@ -412,10 +425,46 @@ def shade(rc: RayCast, prims: list[Primitive], room: Room, lighting: Lighting) -
         rgb[idx] = col * e[:, None]
         dn = dirs[idx] / np.linalg.norm(dirs[idx], axis=1, keepdims=True)
         cos_inc[idx] = np.abs((dn * nw).sum(1))
-    out = np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8).reshape(H, W, 3)
+    return rgb.reshape(H, W, 3), ids.reshape(H, W), cos_inc.reshape(H, W).astype(np.float32)
+
+
+def render_frame(
+    prims: list[Primitive],
+    room: Room,
+    lighting: Lighting,
+    T_wc: np.ndarray,
+    K: np.ndarray,
+    width: int,
+    height: int,
+    samples: int = 1,
+) -> Shaded:
+    """Cast and shade one frame with ``samples`` x ``samples`` colour rays per pixel.
+
+    The colour of a pixel is the mean over a regular grid of sub-pixel rays (a box filter over the
+    pixel's area, as a camera pixel integrates light); depth, object id and incidence are those of
+    the ray through the pixel's centre, so geometry and masks stay exact and unmixed.
+    """
+    if samples < 1:
+        raise ValueError(f"samples must be >= 1, got {samples}")
+    if samples == 1:
+        return shade(cast(prims, room, T_wc, K, width, height), prims, room, lighting)
+    s = samples
+    K_fine = K.astype(np.float64).copy()
+    K_fine[:2, :] *= s  # sub-pixel (i, j) of pixel (u, v) is pixel (u*s + i, v*s + j) of this grid
+    fine = cast(prims, room, T_wc, K_fine, width * s, height * s)
+    rgb, ids, cos_inc = shade_linear(fine, prims, room, lighting)
+    colour = rgb.reshape(height, s, width, s, 3).mean((1, 3))
+    if s % 2 == 1:
+        c = s // 2  # this sub-pixel ray passes through the pixel's centre
+        depth = fine.depth[c::s, c::s]
+        ids, cos_inc = ids[c::s, c::s], cos_inc[c::s, c::s]
+    else:
+        centre = cast(prims, room, T_wc, K, width, height)
+        _, ids, cos_inc = shade_linear(centre, prims, room, lighting)
+        depth = centre.depth
     return Shaded(
-        out,
-        rc.depth.astype(np.float32),
-        ids.reshape(H, W),
-        cos_inc.reshape(H, W).astype(np.float32),
+        quantize(colour),
+        np.ascontiguousarray(depth, dtype=np.float32),
+        np.ascontiguousarray(ids),
+        np.ascontiguousarray(cos_inc),
     )

@@ -53,16 +53,30 @@ def _corners() -> np.ndarray:
     return _corner_table
 
 
+def _seed_offset(seed: int) -> np.ndarray:
+    return np.array(
+        [(seed * 7919) % 1024, (seed * 104729) % 1024, (seed * 1299709) % 1024], dtype=np.float32
+    )
+
+
 def value_noise(p: np.ndarray, seed: int) -> np.ndarray:
     """Smooth lattice noise in [0, 1) at points [N,3] (trilinear with a smoothstep fade).
 
-    The lattice repeats every 64 cells; each seed reads it at a different offset.
+    The lattice repeats every 64 cells; each seed reads it at a different offset. Evaluated by a
+    numba loop when numba is present (anti-aliased frames shade 9 points per pixel),
+    with the same float32 operations as ``value_noise_numpy``.
     """
+    if _noise_kernel is None:
+        return value_noise_numpy(p, seed)
+    out = np.empty(len(p), dtype=np.float64)
+    _noise_kernel(np.ascontiguousarray(p, dtype=np.float64), _seed_offset(seed), _corners(), out)
+    return out
+
+
+def value_noise_numpy(p: np.ndarray, seed: int) -> np.ndarray:
+    """``value_noise`` in plain numpy (the reference of the numba loop)."""
     table = _corners()
-    off = np.array(
-        [(seed * 7919) % 1024, (seed * 104729) % 1024, (seed * 1299709) % 1024], dtype=np.float32
-    )
-    q = p.astype(np.float32) + off
+    q = p.astype(np.float32) + _seed_offset(seed)
     f = np.floor(q)
     w = q - f
     w = w * w * (3.0 - 2.0 * w)
@@ -77,6 +91,37 @@ def value_noise(p: np.ndarray, seed: int) -> np.ndarray:
     y0 = x00 + wy * (x10 - x00)
     y1 = x01 + wy * (x11 - x01)
     return (y0 + wz * (y1 - y0)).astype(np.float64)
+
+
+try:  # numba is a core dependency (the cpu renderer's kernels); numpy covers its absence
+    from numba import njit
+except ImportError:  # pragma: no cover - exercised only without numba
+    _noise_kernel = None
+else:
+    # serial: frames may be rendered in a prefetch thread beside the renderer's parallel kernels
+    @njit(cache=True)
+    def _noise_kernel(p, off, table, out):  # pragma: no cover - numba
+        three, two = np.float32(3.0), np.float32(2.0)
+        for n in range(p.shape[0]):
+            q0 = np.float32(p[n, 0]) + off[0]
+            q1 = np.float32(p[n, 1]) + off[1]
+            q2 = np.float32(p[n, 2]) + off[2]
+            f0, f1, f2 = np.floor(q0), np.floor(q1), np.floor(q2)
+            w0, w1, w2 = q0 - f0, q1 - f1, q2 - f2
+            w0 = w0 * w0 * (three - two * w0)
+            w1 = w1 * w1 * (three - two * w1)
+            w2 = w2 * w2 * (three - two * w2)
+            ix = np.int32(f0) & _MASK
+            iy = np.int32(f1) & _MASK
+            iz = np.int32(f2) & _MASK
+            c = table[(ix << (2 * _TABLE_BITS)) | (iy << _TABLE_BITS) | iz]
+            x00 = c[0] + w0 * (c[1] - c[0])
+            x10 = c[2] + w0 * (c[3] - c[2])
+            x01 = c[4] + w0 * (c[5] - c[4])
+            x11 = c[6] + w0 * (c[7] - c[6])
+            y0 = x00 + w1 * (x10 - x00)
+            y1 = x01 + w1 * (x11 - x01)
+            out[n] = y0 + w2 * (y1 - y0)
 
 
 def fbm(p: np.ndarray, seed: int, octaves: int = 3) -> np.ndarray:
