@@ -100,6 +100,13 @@ class UpdateConfig:
     """Changed when more than this fraction of pixels shows the background behind the object."""
     front_fraction: float = 0.5
     """No verdict when more than this fraction of pixels sees something in front of the object."""
+    vacated_fraction: float = 0.2
+    """Changed also when the pixels that see behind the object, eroded by ``vacated_erosion``,
+    are more than this fraction of the compared pixels (gsg; 0 = off): an asset moved by part of
+    its length still covers much of its old mask, but the part it left is one solid region, while
+    a pose error leaves only slivers along the silhouette (see docs/dynamic.md)."""
+    vacated_erosion: int = 2
+    """Erosion (pixels) of the seen-behind region before ``vacated_fraction`` applies."""
     evidence_frames: int = 2
     """Delete an object after this many frames voted 'changed' since its last 'present' vote (2:
     small objects are judged in only 2-5 frames of a short visit; see docs/dynamic.md)."""
@@ -165,6 +172,8 @@ class ObjectEvidence:
     """Fraction of compared pixels whose observed depth lies in front of the object."""
     ssim: float = float("nan")
     """Masked SSIM between the object's render (composited) and the observation."""
+    vacated_fraction: float = float("nan")
+    """Seen-behind pixels left after eroding that region, as a fraction of the compared pixels."""
     reason: str = ""
 
 
@@ -234,15 +243,21 @@ def object_verdict(
             )
         d = (obs_depth - z_obj)[cmp]
         tol = cfg.depth_tolerance + cfg.depth_tolerance_rel * z_obj[cmp]
-        behind = float((d > tol).float().mean())
+        seen_behind = d > tol
+        behind = float(seen_behind.float().mean())
         front = float((d < -tol).float().mean())
+        behind_img = torch.zeros_like(cmp)
+        behind_img[cmp] = seen_behind
+        vacated = float(erode(behind_img, cfg.vacated_erosion).sum()) / n
         comp = obj_color + (1.0 - obj_sil.clamp(0, 1))[..., None] * obs_rgb
         s = float(ssim(comp, obs_rgb, mask=cmp))
-        ev = ObjectEvidence(object_id, "present", n_mask, n, behind, front, s)
+        ev = ObjectEvidence(object_id, "present", n_mask, n, behind, front, s, vacated)
         if front > cfg.front_fraction:
             ev.verdict, ev.reason = "occluded", "something new in front"
         elif behind > cfg.depth_fraction:
             ev.verdict, ev.reason = "changed", "background seen behind"
+        elif cfg.vacated_fraction > 0 and vacated > cfg.vacated_fraction:
+            ev.verdict, ev.reason = "changed", "part of its place is empty"
         elif s < cfg.change_threshold:
             ev.verdict, ev.reason = "changed", "appearance differs (SSIM)"
         return ev

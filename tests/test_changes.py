@@ -95,6 +95,39 @@ def test_replaced_by_a_different_looking_object_is_changed_by_ssim(setup):
     assert ev.behind_fraction < 0.5  # depth alone would have said present
 
 
+def test_an_object_moved_by_part_of_its_width_is_changed_by_its_vacated_region(setup):
+    """Box 1 shifted sideways by 40 % of its width still covers most of its old mask (behind
+    fraction under 0.5), but the strip it left is one solid region of background. SSIM is
+    switched off to isolate the depth rules; the box is ~20 px wide in this small camera, so the
+    region is eroded by 1 pixel, not 2."""
+    moved = ds.Box(1, (0.55, 2.0, 0.25), (0.5, 0.4, 0.5), 21)
+    rgb, depth, _ = ds.observe([moved, ds.BOX2], setup[1])
+    no_ssim = UpdateConfig(change_threshold=-1.0, vacated_erosion=1)
+    ev = verdict(setup, 1, rgb, depth, no_ssim)
+    assert 0.2 < ev.behind_fraction < 0.5, ev
+    assert ev.vacated_fraction > 0.2
+    assert ev.verdict == "changed" and ev.reason == "part of its place is empty"
+    off = verdict(setup, 1, rgb, depth, UpdateConfig(change_threshold=-1.0, vacated_fraction=0))
+    assert off.verdict == "present"
+    off = verdict(setup, 1, rgb, depth, UpdateConfig(change_threshold=-1.0, vacated_erosion=3))
+    assert off.verdict == "present"
+    assert verdict(setup, 2, rgb, depth, no_ssim).verdict == "present"
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_pose_error_leaves_only_slivers_that_the_vacated_rule_ignores(setup, seed):
+    """Observed from 1.5 cm / 0.3 degrees off the rendered pose, the boxes' silhouettes slide
+    by about a pixel: some pixels see behind, but no solid region does (even eroded by 1 pixel
+    only, as in the test above)."""
+    rgb, depth, _ = ds.observe([ds.BOX1, ds.BOX2], ds.perturb(setup[1], 0.015, 0.3, seed))
+    for oid in (1, 2):
+        cfg = UpdateConfig(change_threshold=-1.0, vacated_erosion=1)
+        ev = verdict(setup, oid, rgb, depth, cfg)
+        assert ev.behind_fraction > 0.04, ev  # the slivers are there (5-18 % of the mask)
+        assert ev.verdict == "present", ev
+        assert ev.vacated_fraction < 0.05
+
+
 def test_something_new_in_front_gives_no_verdict(setup):
     board = ds.Box(3, (0.35, 1.2, 0.4), (0.7, 0.1, 0.9), 5)
     rgb, depth, _ = ds.observe([ds.BOX1, ds.BOX2, board], setup[1])

@@ -12,7 +12,10 @@ new trajectory; ``visit: both`` streams the first visit and then the second in o
 from __future__ import annotations
 
 import logging
+import threading
+from collections import deque
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Literal, Optional
 
@@ -54,6 +57,9 @@ class SyntheticConfig:
     antialias: int = 3
     """Colour rays per pixel side (s x s, averaged as a camera pixel integrates light; depth and ids
     from the centre ray); 1 = one ray per pixel, which aliases edges and texture per view."""
+    workers: int = 2
+    """Frames rendered at once by a thread pool when the source is iterated (``frame(i)`` renders
+    in the caller's thread); 1 = one after the other."""
     visit: Literal["before", "after", "both"] = "before"
     """before: the scene as built; after: edited, new trajectory; both: one after the other."""
     disappear: int = 0
@@ -98,6 +104,8 @@ class SyntheticConfig:
         for k in ("disappear", "relocate", "appear", "move_assets"):
             if getattr(self, k) < 0:
                 raise ConfigError(f"source.{k}: must be >= 0, got {getattr(self, k)}")
+        if self.workers < 1:
+            raise ConfigError(f"source.workers: must be >= 1, got {self.workers}")
         if self.antialias < 1:
             raise ConfigError(f"source.antialias: must be >= 1, got {self.antialias}")
         if self.gt_point_spacing <= 0:
@@ -162,6 +170,7 @@ class SyntheticSource:
             self.visits.append(_Visit(scene, poses, odo, tag))
         self._gt: SceneGroundTruth | None = None
         self._prims = [None] * len(self.visits)
+        self._prims_lock = threading.Lock()
 
     # -- FrameSource -----------------------------------------------------------------------------
     @property
@@ -172,8 +181,20 @@ class SyntheticSource:
         return self.cfg.frames * len(self.visits)
 
     def __iter__(self) -> Iterator[Frame]:
-        for i in range(len(self)):
-            yield self.frame(i)
+        if self.cfg.workers == 1:
+            for i in range(len(self)):
+                yield self.frame(i)
+            return
+        # numpy and the noise kernel release the GIL, so frames render side by side; the pool's
+        # threads inherit the priority of the thread that iterates (the mapper's read-ahead)
+        with ThreadPoolExecutor(self.cfg.workers, thread_name_prefix="gsg-synthetic") as pool:
+            pending: deque = deque()
+            for i in range(len(self)):
+                pending.append(pool.submit(self.frame, i))
+                if len(pending) >= self.cfg.workers:
+                    yield pending.popleft().result()
+            while pending:
+                yield pending.popleft().result()
 
     @property
     def scene(self):
@@ -195,9 +216,10 @@ class SyntheticSource:
 
         vi, j = self._visit_of(i)
         v = self.visits[vi]
-        if self._prims[vi] is None:
-            self._prims[vi] = (v.scene.primitives(), v.scene.lit_room())
-        prims, room = self._prims[vi]
+        with self._prims_lock:
+            if self._prims[vi] is None:
+                self._prims[vi] = (v.scene.primitives(), v.scene.lit_room())
+            prims, room = self._prims[vi]
         cfg = self.cfg
         return render_frame(
             prims, room, v.scene.lighting, v.poses[j], self.K, cfg.width, cfg.height, cfg.antialias

@@ -24,6 +24,13 @@ _EPS = 1e-6
 _NEAR = 0.05
 
 
+def rows_times(x: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``x @ M`` for points ``x`` [..., 3] and a small ``M`` [3, k], by broadcasting: a BLAS
+    matmul would start its own threads for every call, which on 2 cores cost more CPU than the
+    product (frames render in threads of their own)."""
+    return x[..., 0:1] * M[0] + x[..., 1:2] * M[1] + x[..., 2:3] * M[2]
+
+
 @dataclass
 class Primitive:
     """One world-space primitive of an object (or of the room when ``obj_id`` = 0)."""
@@ -70,7 +77,7 @@ class Primitive:
 
     def to_local(self, pts: np.ndarray) -> np.ndarray:
         """World points [N,3] -> unit-shape coordinates [N,3]."""
-        return (pts - self.c) @ self.A.T
+        return rows_times(pts - self.c, self.A.T)
 
     def contains(self, pts: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """[N] bool: strictly inside the primitive, shrunk by ``margin`` metres (approximately)."""
@@ -101,7 +108,7 @@ class Primitive:
 
     def world_normal(self, nl: np.ndarray) -> np.ndarray:
         """Unit-shape normals -> unit world normals (inverse transpose of A)."""
-        nw = nl @ self.A  # (A^T n)^T = n^T A
+        nw = rows_times(nl, self.A)  # (A^T n)^T = n^T A
         return nw / np.maximum(np.linalg.norm(nw, axis=1, keepdims=True), 1e-12)
 
 
@@ -273,7 +280,7 @@ def cast(
         cam_rays = pixel_rays(K, width, height)
     Rwc = T_wc[:3, :3]
     o = T_wc[:3, 3].astype(np.float64)
-    dirs = cam_rays @ Rwc.T  # [H,W,3]
+    dirs = rows_times(cam_rays, Rwc.T)  # [H,W,3]
     # the room: exit point of the ray from the inside of its box
     lo, hi = room.lo, room.hi
     d_safe = np.where(np.abs(dirs) < 1e-12, 1e-12, dirs)
@@ -334,7 +341,7 @@ def _light(points: np.ndarray, normals: np.ndarray, lighting: Lighting) -> np.nd
     """[N] diffuse irradiance at world points with world normals."""
     sun = -lighting.sun_dir / np.linalg.norm(lighting.sun_dir)
     e = lighting.ambient + lighting.sky * (0.5 + 0.5 * normals[:, 2])
-    e = e + lighting.sun * np.maximum(normals @ sun, 0.0)
+    e = e + lighting.sun * np.maximum(rows_times(normals, sun[:, None])[:, 0], 0.0)
     for pos, power in lighting.points:
         v = pos - points
         dist2 = (v * v).sum(1)
@@ -388,9 +395,16 @@ def quantize(rgb: np.ndarray) -> np.ndarray:
 
 
 def shade_linear(
-    rc: RayCast, prims: list[Primitive], room: Room, lighting: Lighting
+    rc: RayCast,
+    prims: list[Primitive],
+    room: Room,
+    lighting: Lighting,
+    incidence_at: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Shade a cast frame: [H,W,3] float64 colour, [H,W] int32 object ids, [H,W] float32 |cos|."""
+    """Shade a cast frame: [H,W,3] float64 colour, [H,W] int32 object ids, [H,W] float32 |cos|.
+
+    incidence_at: [H,W] bool, where |cos| is needed (None = everywhere; elsewhere it is 1).
+    """
     H, W = rc.depth.shape
     flat_prim = rc.prim.reshape(-1)
     pts_all = rc.origin + rc.dirs.reshape(-1, 3) * rc.depth.reshape(-1, 1)
@@ -398,6 +412,7 @@ def shade_linear(
     rgb = np.zeros((H * W, 3))
     ids = np.zeros(H * W, dtype=np.int32)
     cos_inc = np.ones(H * W)
+    need = None if incidence_at is None else incidence_at.reshape(-1)
     order = np.argsort(flat_prim, kind="stable")
     keys, starts = np.unique(flat_prim[order], return_index=True)
     ends = np.append(starts[1:], len(order))
@@ -423,6 +438,9 @@ def shade_linear(
             ids[idx] = p.obj_id
         e = _light(pw, nw, lighting)
         rgb[idx] = col * e[:, None]
+        if need is not None:
+            sel = need[idx]
+            idx, nw = idx[sel], nw[sel]
         dn = dirs[idx] / np.linalg.norm(dirs[idx], axis=1, keepdims=True)
         cos_inc[idx] = np.abs((dn * nw).sum(1))
     return rgb.reshape(H, W, 3), ids.reshape(H, W), cos_inc.reshape(H, W).astype(np.float32)
@@ -452,10 +470,13 @@ def render_frame(
     K_fine = K.astype(np.float64).copy()
     K_fine[:2, :] *= s  # sub-pixel (i, j) of pixel (u, v) is pixel (u*s + i, v*s + j) of this grid
     fine = cast(prims, room, T_wc, K_fine, width * s, height * s)
-    rgb, ids, cos_inc = shade_linear(fine, prims, room, lighting)
+    c = s // 2  # for odd s, this sub-pixel ray passes through the pixel's centre
+    centre_rays = np.zeros((height * s, width * s), dtype=bool)  # where |cos| is needed
+    if s % 2 == 1:
+        centre_rays[c::s, c::s] = True
+    rgb, ids, cos_inc = shade_linear(fine, prims, room, lighting, incidence_at=centre_rays)
     colour = rgb.reshape(height, s, width, s, 3).mean((1, 3))
     if s % 2 == 1:
-        c = s // 2  # this sub-pixel ray passes through the pixel's centre
         depth = fine.depth[c::s, c::s]
         ids, cos_inc = ids[c::s, c::s], cos_inc[c::s, c::s]
     else:

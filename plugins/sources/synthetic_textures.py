@@ -98,8 +98,8 @@ try:  # numba is a core dependency (the cpu renderer's kernels); numpy covers it
 except ImportError:  # pragma: no cover - exercised only without numba
     _noise_kernel = None
 else:
-    # serial: frames may be rendered in a prefetch thread beside the renderer's parallel kernels
-    @njit(cache=True)
+    # serial and without the GIL: frames render in threads, beside the renderer's parallel kernels
+    @njit(cache=True, nogil=True)
     def _noise_kernel(p, off, table, out):  # pragma: no cover - numba
         three, two = np.float32(3.0), np.float32(2.0)
         for n in range(p.shape[0]):
