@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import json
+import re
 import types
 import typing
 from dataclasses import MISSING, dataclass, field
@@ -22,6 +23,9 @@ import yaml
 
 from gsg_core.errors import ConfigError
 from gsg_core.registry import Registry
+
+_EXPONENT_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+$")
+"""A number in exponent form without a dot (``1e-3``), which YAML 1.1 leaves a string."""
 
 PLUGIN_SECTIONS = {
     "source": "source",
@@ -169,6 +173,8 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
     if tp is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return float(value)
+        if isinstance(value, str) and _EXPONENT_NUMBER.match(value.strip()):
+            return float(value)  # YAML 1.1 reads 1e-3 (no dot) as a string
         raise bad
     if tp is int:
         if isinstance(value, int) and not isinstance(value, bool):

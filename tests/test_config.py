@@ -97,6 +97,17 @@ def test_values_are_typed_and_nested(tmp_path):
     assert cfg.mapping.w_geo == 1.0
 
 
+def test_exponent_numbers_without_a_dot_are_floats(tmp_path):
+    """YAML 1.1 reads 1e-3 as a string; a float option takes it as the number it means."""
+    p = _write(tmp_path, "mapping:\n  w_geo: 5e-1\n  sim_threshold: 6E-1\n")
+    cfg = load_run_config(p, registry=_registry())
+    assert cfg.mapping.w_geo == 0.5 and cfg.mapping.sim_threshold == 0.6
+    cfg = load_run_config(None, ["mapping.w_geo=2.5e-1"], registry=_registry())
+    assert cfg.mapping.w_geo == 0.25
+    with pytest.raises(ConfigError, match=r"mapping\.w_geo: expected float, got str 'e-3'"):
+        load_run_config(None, ["mapping.w_geo=e-3"], registry=_registry())
+
+
 def test_unknown_key_names_file_path_and_allowed_keys(tmp_path):
     p = _write(tmp_path, "source:\n  strid: 3\n")
     with pytest.raises(ConfigError) as exc:
