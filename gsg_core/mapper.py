@@ -127,13 +127,14 @@ class MappingConfig:
     """Colour error (mean absolute, colour in [0, 1]) a coarse pixel needs to be densified."""
     lr_means: float = 5e-4
     """Adam learning rate of the Gaussian centres (metres)."""
-    lr_log_radii: float = 1e-3
-    """Adam learning rate of the log radii."""
+    lr_log_radii: float = 2e-3
+    """Adam learning rate of the log radii (1e-3 before session 4: 0.3 dB lower, see lr_colors)."""
     lr_opacity_logits: float = 5e-2
     """Adam learning rate of the opacity logits."""
-    lr_colors: float = 2.5e-3
-    """Adam learning rate of the colours (1e-2 helps the first frames by 0.7 dB but loses 0.8 dB
-    over the 80-frame built-in sequence)."""
+    lr_colors: float = 5e-3
+    """Adam learning rate of the colours (with lr_log_radii 2e-3: 36.24 / 32.68 dB on the mapping
+    benchmark's training / held-out views, against 35.92 / 32.49 at 2.5e-3 and 1e-3; 1e-2 helped
+    the first frames but lost 0.8 dB over the 80-frame sequence in session 1)."""
     lr_features: float = 1e-2
     """Adam learning rate of the instance features."""
     subsample: int = 1
