@@ -311,12 +311,18 @@ def delete_objects(gaussians: Gaussians, objects: ObjectTable, ids: Iterable[int
     return gaussians.select(~drop)
 
 
+def frozen_rows_of(gaussians: Gaussians, ids: list[int], frozen_rows: int) -> torch.Tensor:
+    """[min(frozen_rows, N)] bool: which of the first ``frozen_rows`` Gaussians (the loaded map's)
+    belong to the objects ``ids``."""
+    loaded = gaussians.object_ids[:frozen_rows]
+    return torch.isin(loaded, torch.tensor(ids, dtype=loaded.dtype))
+
+
 def delete_from_state(state, ids: list[int], frozen_rows: int = 0) -> int:
     """:func:`delete_objects` on ``state.gaussians`` / ``state.objects`` in place; returns how many
     of the deleted Gaussians lay in the first ``frozen_rows`` rows (the caller's frozen count
     shrinks by that)."""
-    ids_t = torch.tensor(ids, dtype=state.gaussians.object_ids.dtype)
-    before = int(torch.isin(state.gaussians.object_ids[:frozen_rows], ids_t).sum())
+    before = int(frozen_rows_of(state.gaussians, ids, frozen_rows).sum())
     state.gaussians = delete_objects(state.gaussians, state.objects, ids)
     return before
 
@@ -852,10 +858,8 @@ class ChangeDetector:
         # where an object was is where the loaded map had it: Gaussians this run added to it may
         # already lie at its new place (a sofa moved half its length along the wall is still
         # associated with its old self until the evidence deletes it)
-        loaded_ids = state.gaussians.object_ids[:frozen_rows]
-        old_rows = state.gaussians.select(
-            torch.isin(loaded_ids, torch.tensor(ids, dtype=loaded_ids.dtype)).nonzero()[:, 0]
-        )
+        in_loaded = frozen_rows_of(state.gaussians, ids, frozen_rows)
+        old_rows = state.gaussians.select(in_loaded.nonzero()[:, 0])
         for oid in ids:
             if oid not in state.objects:
                 continue
@@ -878,6 +882,6 @@ class ChangeDetector:
                 )  # fmt: skip
             )
             self.log.forget(oid)
-        before = delete_from_state(state, ids, frozen_rows)
+        state.gaussians = delete_objects(state.gaussians, state.objects, ids)
         state.keyframes.clear()  # old views must not resurrect the deleted geometry
-        return gone, before
+        return gone, int(in_loaded.sum())
