@@ -7,7 +7,8 @@ import time
 
 import pytest
 
-from gsg_core.errors import SourceError
+from gsg_core.errors import ConfigError, SourceError
+from gsg_core.mapper import MappingConfig
 from gsg_core.prefetch import prefetch
 
 
@@ -84,3 +85,8 @@ def test_depth_zero_reads_in_the_callers_thread():
 
     assert list(prefetch(source(), 0)) == [1]
     assert seen == [threading.current_thread()]
+
+
+def test_negative_read_ahead_is_a_config_error():
+    with pytest.raises(ConfigError, match=r"mapping\.prefetch_frames must be >= 0"):
+        MappingConfig(prefetch_frames=-1)

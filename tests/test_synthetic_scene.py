@@ -106,6 +106,8 @@ def test_bad_config_is_a_config_error():
         SyntheticConfig(disappear=-1)
     with pytest.raises(ConfigError, match="antialias"):
         SyntheticConfig(antialias=0)
+    with pytest.raises(ConfigError, match="workers"):
+        SyntheticConfig(workers=0)
     with pytest.raises(ConfigError):
         from_dict(SyntheticConfig, {"preset": "huge"}, "source")
 
