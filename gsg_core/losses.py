@@ -9,7 +9,8 @@
 SSIM is gsg_core.metrics.ssim (11x11 Gaussian window, sigma 1.5, zero padding), computed here
 by ``fast_ssim``: the same value with the window applied as two 1-D passes over the five local
 statistics at once (the loss runs twice per optimisation step; the 2-D window cost ~25 % of a
-step at 320x240 on the CPU).
+step at 320x240 on the CPU). On the CPU the fixed-target case runs as numba loops
+(gsg_core.ssim_numba) that return the value and its gradient together.
 """
 
 from __future__ import annotations
@@ -85,19 +86,56 @@ class _SSIMWithTarget(torch.autograd.Function):
         return w_mu + 2 * x * w_exx + y * w_exy, None, None
 
 
+class _SSIMWithTargetNumba(torch.autograd.Function):
+    """Mean SSIM of a CPU image a [H,W,C] against a fixed target b: value and gradient from
+    gsg_core.ssim_numba in the forward (the mapping loss always runs backward), so the backward
+    only scales the gradient."""
+
+    @staticmethod
+    def forward(ctx, a: torch.Tensor, b: torch.Tensor, window: int, sigma: float) -> torch.Tensor:
+        from gsg_core.ssim_numba import ssim_with_grad
+
+        g = gaussian_window(window, sigma, a.dtype).numpy()
+        mean, grad = ssim_with_grad(a.detach().contiguous().numpy(), b.contiguous().numpy(), g,
+                                    SSIM_C1, SSIM_C2, want_grad=a.requires_grad)  # fmt: skip
+        if grad is not None:
+            ctx.save_for_backward(torch.from_numpy(grad))
+        return torch.tensor(mean, dtype=a.dtype)
+
+    @staticmethod
+    def backward(ctx, grad_out: torch.Tensor):
+        (grad,) = ctx.saved_tensors
+        return grad_out * grad, None, None, None
+
+
+def _numba_ssim_ok(a: torch.Tensor, b: torch.Tensor) -> bool:
+    """CPU tensors of one float dtype, and numba importable."""
+    if a.device.type != "cpu" or b.device.type != "cpu" or a.dtype != b.dtype:
+        return False
+    if a.dtype not in (torch.float32, torch.float64):
+        return False
+    try:
+        import numba  # noqa: F401
+    except ImportError:  # pragma: no cover - numba is a core dependency
+        return False
+    return True
+
+
 def fast_ssim(
     a: torch.Tensor, b: torch.Tensor, window: int = 11, sigma: float = 1.5
 ) -> torch.Tensor:
     """Mean SSIM of [H,W,C] (or [H,W]) images, equal to gsg_core.metrics.ssim: the separable
     Gaussian window as a row pass then a column pass, zero padding, 'same' size. When only ``a``
     needs a gradient (a render against an observation) the backward is analytic
-    (``_SSIMWithTarget``)."""
+    (``_SSIMWithTarget``; on the CPU ``_SSIMWithTargetNumba``)."""
     if a.shape != b.shape:
         raise ShapeError(f"ssim: shapes differ {list(a.shape)} vs {list(b.shape)}")
     if a.ndim == 2:
         a, b = a[..., None], b[..., None]
     if a.ndim != 3:
         raise ShapeError(f"ssim: expected an [H,W] or [H,W,C] image, got {list(a.shape)}")
+    if not b.requires_grad and _numba_ssim_ok(a, b):
+        return _SSIMWithTargetNumba.apply(a, b, window, sigma)
     x, y = a.permute(2, 0, 1), b.permute(2, 0, 1)  # [C,H,W]
     g = gaussian_window(window, sigma, x.dtype, x.device)
     if not b.requires_grad:

@@ -8,8 +8,9 @@ optimiser updates the moments and the values of a row (one Gaussian) only in ste
 has a non-zero gradient in any of its parameters, with per-row bias correction (the row's own
 step count), the rule of "selective" / "sparse" Adam used by 3DGS implementations.
 
-On CPU tensors the update is one fused numba loop per tensor (torch's elementwise ops over
-600k x 13 values took ~65 ms a step, the loop a few); other devices use torch indexing.
+On CPU tensors the update is one numba loop over the rows for all tensors together (torch's
+elementwise ops over 600k x 13 values took ~65 ms a step, a loop per tensor ~19 ms, the single
+loop ~6 ms); other devices use torch indexing.
 """
 
 from __future__ import annotations
@@ -30,35 +31,44 @@ except ImportError:  # pragma: no cover - exercised only without numba
 if njit is not None:
 
     @njit(cache=True, parallel=True)
-    def _seen_rows(grad: np.ndarray, seen: np.ndarray) -> None:  # pragma: no cover - numba
-        for i in prange(grad.shape[0]):
-            for c in range(grad.shape[1]):
-                if grad[i, c] != 0.0:
-                    seen[i] = True
-                    break
-
-    @njit(cache=True, parallel=True)
-    def _bias_terms(seen, steps, b1, b2, c1, c2):  # pragma: no cover - numba
+    def _selective_adam_step(
+        ps, gs, ms, vs, has_grad, lrs, steps, pw1, pw2, b1, b2, eps, seen
+    ):  # pragma: no cover - numba
+        """One step over every row: a row is seen if any of its gradients is non-zero; a seen row
+        counts a step and moves in every tensor that has a gradient. ps, gs, ms, vs: tuples of
+        [N, w_k] float32 arrays (a tensor without a gradient has has_grad[k] False); pw1, pw2
+        [N] float64: b1 and b2 to the power of the row's step count (kept, not recomputed)."""
         for i in prange(steps.shape[0]):
-            if seen[i]:
-                steps[i] += 1.0
-                c1[i] = 1.0 - b1 ** steps[i]
-                c2[i] = 1.0 - b2 ** steps[i]
-
-    @njit(cache=True, parallel=True)
-    def _adam_rows(p, g, m, v, seen, c1s, c2s, lr, b1, b2, eps):  # pragma: no cover - numba
-        for i in prange(p.shape[0]):
-            if not seen[i]:
+            hit = False
+            for k in range(len(gs)):
+                if has_grad[k]:
+                    g = gs[k]
+                    for c in range(g.shape[1]):
+                        if g[i, c] != 0.0:
+                            hit = True
+                            break
+                if hit:
+                    break
+            seen[i] = hit
+            if not hit:
                 continue
-            c1 = c1s[i]
-            c2 = c2s[i]
-            for c in range(p.shape[1]):
-                gi = g[i, c]
-                mi = b1 * m[i, c] + (1.0 - b1) * gi
-                vi = b2 * v[i, c] + (1.0 - b2) * gi * gi
-                m[i, c] = mi
-                v[i, c] = vi
-                p[i, c] -= lr * (mi / c1) / (math.sqrt(vi / c2) + eps)
+            steps[i] += 1.0
+            pw1[i] *= b1
+            pw2[i] *= b2
+            # lr m/c1 / (sqrt(v/c2) + eps) = (lr/c1) m / (sqrt(v) / sqrt(c2) + eps)
+            inv_sc2 = 1.0 / math.sqrt(1.0 - pw2[i])
+            for k in range(len(ps)):
+                if not has_grad[k]:
+                    continue
+                p, g, m, v = ps[k], gs[k], ms[k], vs[k]
+                a = lrs[k] / (1.0 - pw1[i])
+                for c in range(p.shape[1]):
+                    gi = g[i, c]
+                    mi = b1 * m[i, c] + (1.0 - b1) * gi
+                    vi = b2 * v[i, c] + (1.0 - b2) * gi * gi
+                    m[i, c] = mi
+                    v[i, c] = vi
+                    p[i, c] -= a * mi / (math.sqrt(vi) * inv_sc2 + eps)
 
 
 class SelectiveAdam:
@@ -85,6 +95,8 @@ class SelectiveAdam:
         self.m = [torch.zeros_like(p) for p in params]
         self.v = [torch.zeros_like(p) for p in params]
         self.steps = torch.zeros(n, dtype=torch.float32, device=params[0].device)
+        self._pw1 = np.ones(n, np.float64)  # beta1 ** steps, beta2 ** steps (the fused path)
+        self._pw2 = np.ones(n, np.float64)
         self._fused = njit is not None and all(
             p.device.type == "cpu" and p.dtype == torch.float32 and p.is_contiguous()
             for p in params
@@ -124,16 +136,15 @@ class SelectiveAdam:
     def _step_fused(self, grads: list[torch.Tensor | None]) -> torch.Tensor:
         n = self.steps.shape[0]
         seen = np.zeros(n, dtype=np.bool_)
-        for g in grads:
-            if g is not None:
-                _seen_rows(np.ascontiguousarray(g.numpy()), seen)
-        c1 = np.ones(n, np.float32)
-        c2 = np.ones(n, np.float32)
-        _bias_terms(seen, self.steps.numpy(), self.b1, self.b2, c1, c2)
-        for p, g, m, v, lr in zip(self.params, grads, self.m, self.v, self.lrs, strict=True):
-            if g is None:
-                continue
-            _adam_rows(p.detach().view(n, -1).numpy(), np.ascontiguousarray(g.numpy()),
-                       m.view(n, -1).numpy(), v.view(n, -1).numpy(), seen, c1, c2,
-                       float(lr), self.b1, self.b2, self.eps)  # fmt: skip
+        if all(g is None for g in grads):
+            return torch.from_numpy(seen)
+        spare = np.zeros((1, 1), np.float32)  # stands in for a missing gradient (never read)
+        rows = tuple(p.detach().view(n, -1).numpy() for p in self.params)
+        gs = tuple(spare if g is None else np.ascontiguousarray(g.numpy()) for g in grads)
+        ms = tuple(m.view(n, -1).numpy() for m in self.m)
+        vs = tuple(v.view(n, -1).numpy() for v in self.v)
+        has = np.array([g is not None for g in grads], np.bool_)
+        lrs = np.array(self.lrs, np.float64)
+        _selective_adam_step(rows, gs, ms, vs, has, lrs, self.steps.numpy(), self._pw1,
+                             self._pw2, self.b1, self.b2, self.eps, seen)  # fmt: skip
         return torch.from_numpy(seen)

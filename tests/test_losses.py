@@ -86,3 +86,33 @@ def test_fast_ssim_equals_the_metric_and_its_gradient() -> None:
     gx, gy = torch.autograd.grad(fast_ssim(x, y), (x, y))
     hx, hy = torch.autograd.grad(ssim(x, y), (x, y))
     assert torch.allclose(gx, hx, atol=1e-12) and torch.allclose(gy, hy, atol=1e-12)
+
+
+def test_numba_ssim_matches_the_torch_analytic_path() -> None:
+    """The CPU loops (gsg_core.ssim_numba) against the torch window passes they replace, in
+    float32 on an image wider than a vector and on a non-contiguous [H,W] view."""
+    from gsg_core.losses import _SSIMWithTarget, _SSIMWithTargetNumba
+    from gsg_core.metrics import gaussian_window
+
+    g = torch.Generator().manual_seed(5)
+    for shape in ((37, 53, 3), (16, 9)):
+        a = torch.rand(*shape, generator=g, requires_grad=True)
+        b = torch.rand(*shape, generator=g)
+        s1 = _SSIMWithTargetNumba.apply(a, b, 11, 1.5)
+        (g1,) = torch.autograd.grad(s1, a)
+        x = a if a.ndim == 3 else a[..., None]
+        y = b if b.ndim == 3 else b[..., None]
+        w = gaussian_window(11, 1.5)
+        s2 = _SSIMWithTarget.apply(
+            x.permute(2, 0, 1).contiguous(), y.permute(2, 0, 1).contiguous(), w
+        )
+        (g2,) = torch.autograd.grad(s2, a)
+        assert math.isclose(float(s1), float(s2), rel_tol=1e-5)
+        assert torch.allclose(g1, g2, rtol=1e-4, atol=1e-5 * float(g2.abs().max()))
+    t = torch.rand(20, 30, generator=g)
+    view = t.t()  # [30, 20], not contiguous
+    assert math.isclose(
+        float(_SSIMWithTargetNumba.apply(view, view * 0.7, 11, 1.5)),
+        float(ssim(view.contiguous(), view.contiguous() * 0.7)),
+        rel_tol=1e-5,
+    )
