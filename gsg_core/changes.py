@@ -107,6 +107,13 @@ class UpdateConfig:
     a pose error leaves only slivers along the silhouette (see docs/dynamic.md)."""
     vacated_erosion: int = 2
     """Erosion (pixels) of the seen-behind region before ``vacated_fraction`` applies."""
+    color_fraction: float = 0.4
+    """Changed also when more than this fraction of the compared pixels differ in colour by more
+    than ``color_tolerance`` (gsg; 0 = off): SSIM hardly sees a flat surface replaced by another
+    flat surface of another colour. On the 10 benchmark scenes of session 5 the unchanged objects'
+    votes reached 0.33 (99th percentile 0.25), the changed objects' median was 0.80."""
+    color_tolerance: float = 0.15
+    """Mean absolute RGB difference (colour in [0, 1]) that counts a pixel as differing."""
     evidence_frames: int = 2
     """Delete an object after this many frames voted 'changed' since its last 'present' vote (2:
     small objects are judged in only 2-5 frames of a short visit; see docs/dynamic.md)."""
@@ -135,6 +142,9 @@ class UpdateConfig:
     fragment_distance: float = 0.15
     """gsg update: new objects of one label closer than this (m) are merged into one before the
     events are made (a small object that never reaches delta_pix pixels restarts every frame)."""
+    fragment_gap: float = 0.05
+    """gsg update: ... and new objects of one label whose boxes are less than this apart (m;
+    0 = not used): a large object can be started twice, from two ends."""
     appeared_over_map: float = 0.5
     """gsg run with detect_changes: a new object counts as appeared when the map already rendered
     a surface (silhouette >= 0.5) over at least this fraction of its first mask; otherwise it is
@@ -149,6 +159,11 @@ class UpdateConfig:
     """gsg update: the mapper's densification factor for new geometry in front (the paper's 50
     suits a first visit; on a second visit the background behind a new object is already mapped,
     so 50 x the median depth error would leave most new objects without Gaussians)."""
+    keep_new_geometry: bool = True
+    """gsg update: deleting a loaded object keeps the Gaussians this update added to it (at least
+    ``min_object_gaussians``) as a new object of its label (gsg): they were seeded from detections
+    associated with it, i.e. where it is seen now (a moved sofa is associated with its old self
+    until the evidence deletes it), and deleting them leaves the last frames to map it again."""
     asset_children: Literal["reparent", "delete"] = "reparent"
     """Deleting an Asset: re-parent children still in the map by the support rule, or delete them."""
 
@@ -174,6 +189,8 @@ class ObjectEvidence:
     """Masked SSIM between the object's render (composited) and the observation."""
     vacated_fraction: float = float("nan")
     """Seen-behind pixels left after eroding that region, as a fraction of the compared pixels."""
+    color_fraction: float = float("nan")
+    """Fraction of compared pixels whose colour differs by more than ``color_tolerance``."""
     reason: str = ""
 
 
@@ -251,7 +268,9 @@ def object_verdict(
         vacated = float(erode(behind_img, cfg.vacated_erosion).sum()) / n
         comp = obj_color + (1.0 - obj_sil.clamp(0, 1))[..., None] * obs_rgb
         s = float(ssim(comp, obs_rgb, mask=cmp))
-        ev = ObjectEvidence(object_id, "present", n_mask, n, behind, front, s, vacated)
+        diff = (comp - obs_rgb).abs().mean(-1)[cmp]
+        colored = float((diff > cfg.color_tolerance).float().mean())
+        ev = ObjectEvidence(object_id, "present", n_mask, n, behind, front, s, vacated, colored)
         if front > cfg.front_fraction:
             ev.verdict, ev.reason = "occluded", "something new in front"
         elif behind > cfg.depth_fraction:
@@ -260,6 +279,8 @@ def object_verdict(
             ev.verdict, ev.reason = "changed", "part of its place is empty"
         elif s < cfg.change_threshold:
             ev.verdict, ev.reason = "changed", "appearance differs (SSIM)"
+        elif cfg.color_fraction > 0 and colored > cfg.color_fraction:
+            ev.verdict, ev.reason = "changed", "colour differs"
         return ev
 
 
@@ -759,6 +780,8 @@ class ChangeDetector:
         self.judge_ids = judge_ids
         """Callable id -> bool: which objects are judged (default: all)."""
         self.log = EvidenceLog(cfg.evidence_frames)
+        self._first_obs: dict[int, int] | None = None
+        """n_obs of each object when this detector first saw the state (the loaded map's)."""
 
     def step(
         self,
@@ -780,6 +803,8 @@ class ChangeDetector:
         cfg = self.cfg
         out = FrameChanges()
         g = state.gaussians
+        if self._first_obs is None:
+            self._first_obs = {o.id: o.n_obs for o in state.objects}
         if len(g) == 0 or len(state.objects) == 0:
             return out
         P = torch.as_tensor(pose, dtype=torch.float32, device=g.means.device)
@@ -882,6 +907,28 @@ class ChangeDetector:
                 )  # fmt: skip
             )
             self.log.forget(oid)
+        if self.cfg.keep_new_geometry and frozen_rows > 0:
+            for oid in ids:
+                self._split_new_rows(oid, state, frozen_rows)
         state.gaussians = delete_objects(state.gaussians, state.objects, ids)
         state.keyframes.clear()  # old views must not resurrect the deleted geometry
         return gone, int(in_loaded.sum())
+
+    def _split_new_rows(self, oid: int, state, frozen_rows: int) -> int | None:
+        """``keep_new_geometry``: the rows after ``frozen_rows`` of object ``oid`` become a new
+        object (same label and feature; its observations are those ``oid`` gained since the
+        detector started). Returns the new id, or None when there are too few rows."""
+        if oid not in state.objects:
+            return None
+        rows = state.gaussians.object_ids == oid
+        rows[:frozen_rows] = False
+        if int(rows.sum()) < max(self.cfg.min_object_gaussians, 1):
+            return None
+        o = state.objects[oid]
+        new = state.objects.new_object(o.feature.copy(), o.label)
+        first = (self._first_obs or {}).get(oid, o.n_obs)
+        new.n_obs = max(1, o.n_obs - first)
+        state.gaussians.object_ids[rows] = new.id
+        log.debug("object %d: %d Gaussians added this run kept as object %d", oid,
+                  int(rows.sum()), new.id)  # fmt: skip
+        return new.id

@@ -135,6 +135,32 @@ def test_something_new_in_front_gives_no_verdict(setup):
     assert ev.verdict == "occluded" and ev.front_fraction > 0.5
 
 
+def test_a_flat_surface_replaced_by_one_of_another_colour_is_changed_by_colour():
+    """A flat grey object where the sensor now sees a flat light-green surface at the same depth (a
+    laptop taken off a seat): SSIM stays at 0.4, well above 0.15 (the means differ, neither has
+    structure); the colour rule decides. Noise of 0.03 on the object's own colour stays present."""
+    H, W = 24, 24
+    sil = torch.zeros(H, W)
+    sil[4:20, 4:20] = 1.0
+    obj = sil[..., None] * torch.tensor([0.35, 0.35, 0.35])
+    depth = torch.full((H, W), 2.0)
+    other = torch.tensor([0.6, 0.75, 0.55]).expand(H, W, 3).clone()
+    g = torch.Generator().manual_seed(0)
+    same = (0.35 + 0.03 * torch.randn(H, W, 3, generator=g)).clamp(0, 1)
+    same = torch.where(sil[..., None] > 0, same, other)
+
+    def judge(rgb: torch.Tensor, **kw) -> object:
+        cfg = UpdateConfig(min_pixels=10, **kw)
+        return object_verdict(5, obj, sil * 2.0, sil, sil * 2.0, sil, rgb, depth, cfg)
+
+    off = judge(other, color_fraction=0.0)
+    assert off.verdict == "present" and off.ssim > 0.3 and off.color_fraction == 1.0
+    on = judge(other)  # the default, 0.4
+    assert on.verdict == "changed" and on.reason == "colour differs"
+    kept = judge(same)
+    assert kept.verdict == "present" and kept.color_fraction < 0.05
+
+
 def test_occluded_by_the_map_gives_no_verdict():
     """An object hidden behind another mapped object is not judged (checked on rendered depth)."""
     H, W = 20, 20
@@ -221,6 +247,39 @@ def _table(labels: dict[int, str]) -> ObjectTable:
         t.objects[i] = MapObject(i, np.array([1.0, 0.0], np.float32), 1, Counter({lab: 1}))
     t.next_id = max(labels) + 1
     return t
+
+
+def test_geometry_an_update_added_to_a_deleted_object_becomes_a_new_object():
+    """keep_new_geometry: object 3 has 10 loaded Gaussians at x = 0 and 10 that the update added
+    at x = 0.6 (its new place). Deleting it removes the loaded ones only; the added ones form a
+    new sofa with the observations 3 gained during the update. Not within one run
+    (frozen_rows 0), not below min_object_gaussians, not when switched off."""
+    from gsg_core.changes import ChangeDetector
+
+    def setup():
+        g = _gaussians_at({3: (0.0, 0.0, 0.5), 4: (2.0, 0.0, 0.5)})
+        g = g.cat(_gaussians_at({3: (0.6, 0.0, 0.5)}))
+        table = _table({3: "sofa", 4: "lamp"})
+        table[3].n_obs = 7
+        return SimpleNamespace(gaussians=g, objects=table, keyframes=[1])
+
+    state = setup()
+    det = ChangeDetector(UpdateConfig(min_object_gaussians=5), renderer=None)
+    det._first_obs = {3: 4, 4: 1}  # as recorded at the detector's first frame
+    gone, before = det._delete([3], 7, 0.7, state, None, frozen_rows=20)
+    assert before == 10 and gone[0].center == pytest.approx([0.0, 0.0, 0.5], abs=1e-6)
+    assert sorted(state.objects.ids()) == [4, 5] and len(state.gaussians) == 20
+    new = state.objects[5]
+    assert new.label == "sofa" and new.n_obs == 3
+    ids = state.gaussians.object_ids
+    assert torch.allclose(state.gaussians.means[ids == 5].mean(0), torch.tensor([0.6, 0.0, 0.5]))
+    assert torch.equal(ids[:10], torch.full((10,), 4))  # the loaded lamp, untouched and first
+    for cfg, frozen in ((UpdateConfig(min_object_gaussians=5, keep_new_geometry=False), 20),
+                        (UpdateConfig(min_object_gaussians=11), 20),
+                        (UpdateConfig(min_object_gaussians=5), 0)):  # fmt: skip
+        state = setup()
+        ChangeDetector(cfg, renderer=None)._delete([3], 7, 0.7, state, None, frozen)
+        assert state.objects.ids() == [4] and len(state.gaussians) == 10
 
 
 def test_delete_objects_leaves_every_other_gaussian_untouched():
@@ -520,6 +579,24 @@ def test_new_object_fragments_are_merged_into_one_appearance():
     assert out[5] == (2, 0.2)  # the earliest frame of the group
     assert table[5].n_obs == 2 and 6 not in table
     assert int((g.object_ids == 5).sum()) == 20 and int((g.object_ids == 6).sum()) == 0
+
+
+def test_new_pieces_of_one_large_object_are_merged_by_box_gap():
+    from gsg_core.mapper import MapState
+    from gsg_core.updater import box_gap, merge_fragments
+
+    assert box_gap(np.zeros(3), np.ones(3), np.array([1.5, 0, 0]), np.array([2.0, 1, 1])) == 0.5
+    assert box_gap(np.zeros(3), np.ones(3), np.full(3, 0.5), np.full(3, 2.0)) == 0.0
+    # boxes of +-0.05 m: 5 and 6 are 2 cm apart, 7 is 2 cm beyond 6 (14 cm from 5), 8 is 16 cm
+    # beyond 7; centres 12 cm apart, beyond the 5 cm centre distance used here
+    centres = {5: (0.0, 0.0, 0.0), 6: (0.12, 0.0, 0.0), 7: (0.24, 0.0, 0.0), 8: (0.5, 0.0, 0.0)}
+    born = {5: (1, 0.1), 6: (3, 0.3), 7: (0, 0.0), 8: (2, 0.2)}
+    state = MapState(_gaussians_at(centres), _table(dict.fromkeys(centres, "sofa")))
+    assert sorted(merge_fragments(state, dict(born), 0.05, 0.0)) == [5, 6, 7, 8]  # gap rule off
+    state = MapState(_gaussians_at(centres), _table(dict.fromkeys(centres, "sofa")))
+    out = merge_fragments(state, dict(born), 0.05, 0.03)
+    assert sorted(out) == [5, 8]  # 7 joins through the box that 5 + 6 make together
+    assert out[5] == (0, 0.0) and int((state.gaussians.object_ids == 5).sum()) == 30
 
 
 def test_a_deleted_object_is_reported_where_the_loaded_map_had_it():

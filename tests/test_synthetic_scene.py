@@ -199,6 +199,29 @@ def test_edits_disappear_relocate_appear_and_move_assets():
     assert np.array_equal(after.scene.room.size, before.scene.room.size)
 
 
+def test_added_objects_never_share_the_material_of_an_edited_one():
+    from gsg_plugins.sources.synthetic_edits import same_material
+    from gsg_plugins.sources.synthetic_layout import new_ordinary
+
+    rng = np.random.default_rng(0)
+    scene = SyntheticSource(SyntheticConfig(preset="small", seed=0, frames=2)).scene
+    boxes = [new_ordinary(scene, rng, "box") for _ in range(40)]
+    card = [o for o in boxes if o.shape.parts[0].texture.kind == "cardboard"]
+    other = [o for o in boxes if o.shape.parts[0].texture.kind != "cardboard"]
+    assert len(card) >= 2 and other
+    assert same_material(card[0], card[1])  # one material, other noise seed and size
+    assert not same_material(card[0], other[0])
+    assert not same_material(card[0], new_ordinary(scene, rng, "book"))
+    # benchmark scene 0 drew a cardboard box to add while another one was removed
+    kw = dict(preset="small", seed=0, frames=2, visit="after", disappear=3, relocate=3, appear=2)
+    src = SyntheticSource(SyntheticConfig(**kw, move_assets=1))
+    before = src.scene_before.objects
+    edited = [before[c.object_id] for c in src.changes if c.type != "appear"]
+    added = [src.scene.objects[c.object_id] for c in src.changes if c.type == "appear"]
+    assert len(added) == 2
+    assert not any(same_material(a, e) for a in added for e in edited)
+
+
 def test_visit_both_streams_two_visits():
     src = _src(seed=1, visit="both", disappear=1)
     assert len(src) == 12

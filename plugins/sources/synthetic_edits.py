@@ -5,6 +5,11 @@ Each object takes part in at most one edit. Edits are applied in the order: asse
 and every object on it is one ``relocate`` change), objects removed, objects relocated (to another
 asset when there is room, else elsewhere on the same one, at least 0.3 m away), objects added (ids
 above every id the scene ever had, so an id is never reused).
+
+An added object is never of the same material as an object removed or relocated by the same
+edit (same label and the same texture kinds and colours on every part, e.g. two cardboard boxes,
+which differ only in noise seed and size): the issue's rule reports a disappearance and an
+appearance that look alike as one "moved" event, so the truth of such a pair would be undecidable.
 """
 
 from __future__ import annotations
@@ -37,6 +42,19 @@ class EditSpec:
     appear: int = 0
     move_assets: int = 0
     seed: int = 0
+
+
+def same_material(a: SynthObject, b: SynthObject) -> bool:
+    """Same label and, part for part, the same texture kind and colours (only noise seeds and
+    sizes differ): two such objects cannot be told apart by their looks."""
+    if a.label != b.label or len(a.shape.parts) != len(b.shape.parts):
+        return False
+    return all(
+        p.texture.kind == q.texture.kind
+        and p.texture.colors.shape == q.texture.colors.shape
+        and np.array_equal(p.texture.colors, q.texture.colors)
+        for p, q in zip(a.shape.parts, b.shape.parts, strict=True)
+    )
 
 
 def center_of(o: SynthObject) -> np.ndarray:
@@ -144,12 +162,15 @@ def apply_edits(before: Scene, spec: EditSpec) -> tuple[Scene, list[SceneChange]
         else:
             o.position, o.yaw, o.parent = saved
 
+    edited = [before.objects[c.object_id] for c in changes]
     added = 0
     for _ in range(spec.appear * 10):
         if added >= spec.appear:
             break
         o = new_ordinary(scene, rng)
         o.id = next_id
+        if any(same_material(o, e) for e in edited):
+            continue
         if place_on_asset(scene, rng, o, assets):
             scene.objects[o.id] = o
             changes.append(SceneChange("appear", o.id, o.label, None, center_of(o)))
