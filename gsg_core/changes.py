@@ -914,16 +914,16 @@ class ChangeDetector:
         state.keyframes.clear()  # old views must not resurrect the deleted geometry
         return gone, int(in_loaded.sum())
 
-    def _split_new_rows(self, oid: int, state, frozen_rows: int) -> int | None:
+    def _split_new_rows(self, oid: int, state, frozen_rows: int) -> None:
         """``keep_new_geometry``: the rows after ``frozen_rows`` of object ``oid`` become a new
         object (same label and feature; its observations are those ``oid`` gained since the
-        detector started). Returns the new id, or None when there are too few rows."""
+        detector started), unless there are fewer than ``min_object_gaussians`` of them."""
         if oid not in state.objects:
-            return None
+            return
         rows = state.gaussians.object_ids == oid
         rows[:frozen_rows] = False
         if int(rows.sum()) < max(self.cfg.min_object_gaussians, 1):
-            return None
+            return
         o = state.objects[oid]
         new = state.objects.new_object(o.feature.copy(), o.label)
         first = (self._first_obs or {}).get(oid, o.n_obs)
@@ -931,4 +931,3 @@ class ChangeDetector:
         state.gaussians.object_ids[rows] = new.id
         log.debug("object %d: %d Gaussians added this run kept as object %d", oid,
                   int(rows.sum()), new.id)  # fmt: skip
-        return new.id

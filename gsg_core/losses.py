@@ -15,6 +15,7 @@ step at 320x240 on the CPU). On the CPU the fixed-target case runs as numba loop
 
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import dataclass
 
 import torch
@@ -108,17 +109,14 @@ class _SSIMWithTargetNumba(torch.autograd.Function):
         return grad_out * grad, None, None, None
 
 
+_HAVE_NUMBA = importlib.util.find_spec("numba") is not None  # a core dependency
+
+
 def _numba_ssim_ok(a: torch.Tensor, b: torch.Tensor) -> bool:
-    """CPU tensors of one float dtype, and numba importable."""
-    if a.device.type != "cpu" or b.device.type != "cpu" or a.dtype != b.dtype:
+    """CPU tensors of one float dtype, and numba installed."""
+    if not _HAVE_NUMBA or a.device.type != "cpu" or b.device.type != "cpu":
         return False
-    if a.dtype not in (torch.float32, torch.float64):
-        return False
-    try:
-        import numba  # noqa: F401
-    except ImportError:  # pragma: no cover - numba is a core dependency
-        return False
-    return True
+    return a.dtype == b.dtype and a.dtype in (torch.float32, torch.float64)
 
 
 def fast_ssim(

@@ -9,8 +9,8 @@ has a non-zero gradient in any of its parameters, with per-row bias correction (
 step count), the rule of "selective" / "sparse" Adam used by 3DGS implementations.
 
 On CPU tensors the update is one numba loop over the rows for all tensors together (torch's
-elementwise ops over 600k x 13 values took ~65 ms a step, a loop per tensor ~19 ms, the single
-loop ~6 ms); other devices use torch indexing.
+elementwise ops over 600k x 13 values took ~65 ms a step; at 700k rows with 150k seen, a loop
+per tensor took 27 ms, the single loop 15 ms); other devices use torch indexing.
 """
 
 from __future__ import annotations

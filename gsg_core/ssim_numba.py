@@ -127,15 +127,16 @@ def ssim_with_grad(
     h, w = x.shape[:2]
     step = x.shape[2] if x.ndim == 3 else 1
     x2, y2 = x.reshape(h, w * step), y.reshape(h, w * step)
+    g = np.asarray(g, dtype=x.dtype)
     p, tmp, st, d, wd = _workspace(h, w * step, x.dtype)
     _statistics_inputs(x2, y2, p)
-    _window(p, g.astype(x.dtype), step, tmp, st)
+    _window(p, g, step, tmp, st)
     row_sums = np.empty(h, np.float64)
     _ssim_and_adjoints(st, x.dtype.type(c1), x.dtype.type(c2), d, row_sums)
     mean = float(row_sums.sum()) / x.size
     if not want_grad:
         return mean, None
-    _window(d, g.astype(x.dtype), step, tmp[:3], wd)
+    _window(d, g, step, tmp[:3], wd)
     grad = np.empty_like(x2)
     _combine(x2, y2, wd, x.dtype.type(1.0 / x.size), grad)
     return mean, grad.reshape(x.shape)
