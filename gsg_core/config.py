@@ -60,10 +60,10 @@ class ComponentConfig:
 
 def core_sections() -> dict[str, type]:
     """Core section name -> its config dataclass (each lives next to the code it configures)."""
-    from gsg_core.changes import UpdateConfig
-    from gsg_core.mapper import MappingConfig
-    from gsg_core.scene_graph import GraphConfig
-    from gsg_core.tracking import TrackingConfig
+    from gsg_core.dynamic.changes import UpdateConfig
+    from gsg_core.graph.scene_graph import GraphConfig
+    from gsg_core.mapping.mapper import MappingConfig
+    from gsg_core.mapping.tracking import TrackingConfig
 
     return {
         "mapping": MappingConfig,
@@ -352,7 +352,7 @@ def load_run_config(
 
 def write_resolved(config: RunConfig, out_dir: str | Path, name: str = "config.yaml") -> Path:
     """Write the resolved config next to the outputs (atomically)."""
-    from gsg_core.atomic import atomic_write_text
+    from gsg_core.io.atomic import atomic_write_text
 
     body = {s: to_dict(getattr(config, s)) for s in (*PLUGIN_SECTIONS, *core_sections())}
     return atomic_write_text(Path(out_dir) / name, yaml.safe_dump(body, sort_keys=False))

@@ -28,8 +28,8 @@ from typing import Literal
 
 import numpy as np
 
-from gsg_core.atomic import atomic_replace_dir, atomic_write_text
 from gsg_core.errors import ShapeError, SourceError
+from gsg_core.io.atomic import atomic_replace_dir, atomic_write_text
 from gsg_core.types import Camera, Frame
 
 CATEGORIES = ("Asset", "Ordinary", "Standalone")
@@ -283,7 +283,7 @@ def read_changes_json(path: str | Path) -> list[SceneChange]:
 
 
 def write_semantic_points(path: str | Path, sp: SemanticPoints) -> Path:
-    from gsg_core.atomic import atomic_write_with
+    from gsg_core.io.atomic import atomic_write_with
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as f:

@@ -186,9 +186,9 @@ ROOM_VOCAB = sorted({w for v in ROOM.values() for w in v[0].split()})
 
 def save_room_map(path, room: dict = ROOM, with_graph: bool = True, embedder_type: str = "test_words",
                   table=None):  # fmt: skip
-    """Write the room as a format-v1 map (gsg_core.store.save_map) and return its path."""
-    from gsg_core.scene_graph import GraphConfig, build_scene_graph, graph_to_dict
-    from gsg_core.store import save_map
+    """Write the room as a format-v1 map (gsg_core.io.store.save_map) and return its path."""
+    from gsg_core.graph.scene_graph import GraphConfig, build_scene_graph, graph_to_dict
+    from gsg_core.io.store import save_map
 
     table = table or room_table(room)
     gauss = room_gaussians(room)

@@ -7,9 +7,14 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from gsg_core.association import associate, association_scores, greedy_assign, visible_objects
 from gsg_core.gaussians import ObjectTable
-from gsg_core.mapper import fuse_detections
+from gsg_core.mapping.association import (
+    associate,
+    association_scores,
+    greedy_assign,
+    visible_objects,
+)
+from gsg_core.mapping.mapper import fuse_detections
 from gsg_core.types import Detection
 
 
@@ -114,7 +119,7 @@ def test_fusion_running_mean_and_label_histogram() -> None:
     box = np.array([0, 0, 2, 2])
     dets = [Detection(box, "mug", 0.9, mask, np.array([0.0, 1.0], np.float32)),
             Detection(box, "book", 0.8, mask, np.array([0.0, 1.0], np.float32))]  # fmt: skip
-    from gsg_core.association import Association
+    from gsg_core.mapping.association import Association
 
     ids = fuse_detections(dets, Association(matches={0: 1}, new=[1]), table)
     assert ids == [1, 2]
@@ -133,7 +138,7 @@ def test_fusion_running_mean_and_label_histogram() -> None:
 
 def test_w_geo_out_of_range_is_a_config_error() -> None:
     from gsg_core.errors import ConfigError
-    from gsg_core.mapper import MappingConfig
+    from gsg_core.mapping.mapper import MappingConfig
 
     with pytest.raises(ConfigError, match="w_geo"):
         MappingConfig(w_geo=1.5)

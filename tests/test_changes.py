@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from gsg_core.changes import (
+from gsg_core.dynamic.changes import (
     Appearance,
     Disappearance,
     EvidenceLog,
@@ -254,7 +254,7 @@ def test_geometry_an_update_added_to_a_deleted_object_becomes_a_new_object():
     at x = 0.6 (its new place). Deleting it removes the loaded ones only; the added ones form a
     new sofa with the observations 3 gained during the update. Not within one run
     (frozen_rows 0), not below min_object_gaussians, not when switched off."""
-    from gsg_core.changes import ChangeDetector
+    from gsg_core.dynamic.changes import ChangeDetector
 
     def setup():
         g = _gaussians_at({3: (0.0, 0.0, 0.5), 4: (2.0, 0.0, 0.5)})
@@ -364,7 +364,7 @@ def test_merge_moves_uses_the_colour_of_same_label_objects():
 
 
 def test_colour_histograms_and_brightness_tell_same_coloured_objects_apart():
-    from gsg_core.changes import brightness_ratio, histogram_distance, looks_alike
+    from gsg_core.dynamic.changes import brightness_ratio, histogram_distance, looks_alike
     from gsg_core.gaussians import object_brightness, object_chroma_histogram
 
     # object 1: half red, half green Gaussians; object 2: all of the mean colour (yellowish);
@@ -493,8 +493,8 @@ def test_finalize_events_keeps_the_old_id_and_writes_jsonl(tmp_path):
 
 
 def _state_and_graph():
-    from gsg_core import scene_graph as sg
-    from gsg_core.mapper import MapState
+    from gsg_core.graph import scene_graph as sg
+    from gsg_core.mapping.mapper import MapState
 
     g = ds.map_gaussians([ds.BOX1, ds.BOX2])
     table = _table({1: "table", 2: "cabinet"})
@@ -524,8 +524,8 @@ def _state_and_graph():
 
 
 def test_detector_deletes_after_three_frames_and_reparents_children():
-    from gsg_core import scene_graph as sg
-    from gsg_core.changes import ChangeDetector
+    from gsg_core.dynamic.changes import ChangeDetector
+    from gsg_core.graph import scene_graph as sg
 
     state, graph, gcfg = _state_and_graph()
     r = ds.renderer()
@@ -550,7 +550,7 @@ def test_detector_deletes_after_three_frames_and_reparents_children():
 
 
 def test_detector_one_bad_frame_deletes_nothing():
-    from gsg_core.changes import ChangeDetector
+    from gsg_core.dynamic.changes import ChangeDetector
 
     state, graph, gcfg = _state_and_graph()
     r = ds.renderer()
@@ -565,8 +565,8 @@ def test_detector_one_bad_frame_deletes_nothing():
 
 
 def test_new_object_fragments_are_merged_into_one_appearance():
-    from gsg_core.mapper import MapState
-    from gsg_core.updater import merge_fragments
+    from gsg_core.dynamic.updater import merge_fragments
+    from gsg_core.mapping.mapper import MapState
 
     g = _gaussians_at({5: (1.0, 1.0, 1.0), 6: (1.05, 1.0, 1.0), 7: (3.0, 0.0, 0.0),
                        8: (1.02, 1.0, 1.0)})  # fmt: skip
@@ -582,8 +582,8 @@ def test_new_object_fragments_are_merged_into_one_appearance():
 
 
 def test_new_pieces_of_one_large_object_are_merged_by_box_gap():
-    from gsg_core.mapper import MapState
-    from gsg_core.updater import box_gap, merge_fragments
+    from gsg_core.dynamic.updater import box_gap, merge_fragments
+    from gsg_core.mapping.mapper import MapState
 
     assert box_gap(np.zeros(3), np.ones(3), np.array([1.5, 0, 0]), np.array([2.0, 1, 1])) == 0.5
     assert box_gap(np.zeros(3), np.ones(3), np.full(3, 0.5), np.full(3, 2.0)) == 0.0
@@ -600,7 +600,7 @@ def test_new_pieces_of_one_large_object_are_merged_by_box_gap():
 
 
 def test_a_deleted_object_is_reported_where_the_loaded_map_had_it():
-    from gsg_core.changes import ChangeDetector
+    from gsg_core.dynamic.changes import ChangeDetector
 
     # object 3: 10 loaded Gaussians at x = 0, then 10 added by the update at x = 0.6 (its new
     # place, associated with it before the evidence deleted it)

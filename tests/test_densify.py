@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from gsg_core.codebook import PALETTE, instance_feature
-from gsg_core.densify import (
+from gsg_core.mapping.densify import (
     coarse_detail_mask,
     frame_offset,
     median_depth_error,

@@ -7,9 +7,9 @@ import json
 import pytest
 from scene_graph_scenes import registry_with_test_plugins, room_table
 
-from gsg_core.classify import classify_objects
 from gsg_core.config import load_run_config
 from gsg_core.errors import ConfigError, LLMError
+from gsg_core.graph.classify import classify_objects
 from gsg_core.interfaces import ObjectLabels
 from gsg_core.pipeline import build_one
 

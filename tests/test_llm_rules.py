@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 from scene_graph_scenes import ROOM, registry_with_test_plugins, room_table
 
-from gsg_core.classify import MAX_LABELS, classify_objects, object_labels
 from gsg_core.config import load_run_config
 from gsg_core.errors import ConfigError, LLMError
+from gsg_core.graph.classify import MAX_LABELS, classify_objects, object_labels
 from gsg_core.interfaces import LLMClassifier, ObjectChooser, ObjectLabels, QueryParser
 from gsg_core.pipeline import build_one
 from gsg_plugins.llm.rules import RulesClassifier, RulesConfig
@@ -104,8 +104,8 @@ def test_rules_is_the_default_and_configurable():
 def test_classify_and_build_only_asks_for_unclassified_objects():
     from scene_graph_scenes import room_gaussians, true_on_edges
 
-    from gsg_core.classify import classify_and_build
-    from gsg_core.scene_graph import GraphConfig, on_edges
+    from gsg_core.graph.classify import classify_and_build
+    from gsg_core.graph.scene_graph import GraphConfig, on_edges
     from gsg_plugins.llm.mock import MockConfig, MockLLM
 
     table = room_table(with_categories=False)

@@ -6,7 +6,7 @@ import math
 
 import torch
 
-from gsg_core.losses import depth_l1, mapping_loss, photometric_loss
+from gsg_core.mapping.losses import depth_l1, mapping_loss, photometric_loss
 from gsg_core.metrics import ssim
 
 
@@ -66,7 +66,7 @@ def test_loss_is_differentiable() -> None:
 
 
 def test_fast_ssim_equals_the_metric_and_its_gradient() -> None:
-    from gsg_core.losses import fast_ssim
+    from gsg_core.mapping.losses import fast_ssim
 
     g = torch.Generator().manual_seed(3)
     a = torch.rand(23, 31, 3, generator=g, dtype=torch.float64, requires_grad=True)
@@ -89,9 +89,9 @@ def test_fast_ssim_equals_the_metric_and_its_gradient() -> None:
 
 
 def test_numba_ssim_matches_the_torch_analytic_path() -> None:
-    """The CPU loops (gsg_core.ssim_numba) against the torch window passes they replace, in
+    """The CPU loops (gsg_core.mapping.ssim_numba) against the torch window passes they replace, in
     float32 on an image wider than a vector and on a non-contiguous [H,W] view."""
-    from gsg_core.losses import _SSIMWithTarget, _SSIMWithTargetNumba
+    from gsg_core.mapping.losses import _SSIMWithTarget, _SSIMWithTargetNumba
     from gsg_core.metrics import gaussian_window
 
     g = torch.Generator().manual_seed(5)

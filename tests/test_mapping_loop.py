@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from gsg_core.config import pick_renderer
-from gsg_core.mapper import Mapper, MappingConfig, is_held_out
-from gsg_core.masks import MaskCleanConfig
+from gsg_core.mapping.mapper import Mapper, MappingConfig, is_held_out
+from gsg_core.mapping.masks import MaskCleanConfig
 from gsg_core.metrics import psnr
 from gsg_core.registry import default_registry
 
@@ -178,9 +178,9 @@ def test_holdout_rule() -> None:
 def test_run_poses_come_from_the_tracker(renderer, monkeypatch) -> None:
     import dataclasses
 
-    import gsg_core.tracking as tracking
+    import gsg_core.mapping.tracking as tracking
     from gsg_core.errors import SourceError
-    from gsg_core.tracking import Tracker, TrackingConfig
+    from gsg_core.mapping.tracking import Tracker, TrackingConfig
     from gsg_core.types import PoseSource
 
     frames = ms.frames(4, W, H)

@@ -9,7 +9,7 @@ import pytest
 from scipy import ndimage
 
 from gsg_core.errors import ShapeError
-from gsg_core.masks import (
+from gsg_core.mapping.masks import (
     MaskCleanConfig,
     clean_detections,
     mask_bbox,

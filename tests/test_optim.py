@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from gsg_core.errors import ShapeError
-from gsg_core.optim import SelectiveAdam
+from gsg_core.mapping.optim import SelectiveAdam
 
 
 def _params(seed: int = 0) -> list[torch.Tensor]:

@@ -8,7 +8,7 @@ import pytest
 from perception_fakes import build_sam, build_tiny_clip, build_yolo_world, synthetic_rgb
 
 from gsg_core.bench.perception import bench_perception, detection_rows, run_chain
-from gsg_core.masks import MaskCleanConfig
+from gsg_core.mapping.masks import MaskCleanConfig
 from gsg_core.pipeline import Perception
 from gsg_core.types import Camera, Frame, PoseSource
 

@@ -8,8 +8,8 @@ import time
 import pytest
 
 from gsg_core.errors import ConfigError, SourceError
-from gsg_core.mapper import MappingConfig
-from gsg_core.prefetch import prefetch
+from gsg_core.io.prefetch import prefetch
+from gsg_core.mapping.mapper import MappingConfig
 
 
 def _reader_threads() -> list[threading.Thread]:

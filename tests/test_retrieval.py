@@ -23,13 +23,13 @@ from gsg_core.evaluation.retrieval import (
     load_queries,
     match_ground_truth,
 )
-from gsg_core.retrieval import (
+from gsg_core.graph.retrieval import (
     parse_query_rules,
     query_map_from_graph,
     read_query_map,
     retrieve,
 )
-from gsg_core.scene_graph import GraphConfig, build_scene_graph
+from gsg_core.graph.scene_graph import GraphConfig, build_scene_graph
 
 
 @pytest.fixture(scope="module")
@@ -126,7 +126,7 @@ def test_the_llm_parser_is_used_when_there_is_one(qmap, emb):
 
     mock = MockLLM(MockConfig(parses={"my pillow": {"target": "pillow", "anchor": "bed"}}))
     assert _ids(retrieve(qmap, "my pillow", "hierarchical", 1, emb, mock))[0] == 14
-    from gsg_core.scene_graph import RetrievalConfig
+    from gsg_core.graph.scene_graph import RetrievalConfig
 
     rules_only = RetrievalConfig(parser="rules")
     res = retrieve(qmap, "my pillow", "hierarchical", 1, emb, mock, rules_only)

@@ -118,7 +118,7 @@ def test_export_graph(gsg, room_map, tmp_path):
 def test_render_graph_png(room_map, tmp_path):
     import cv2
 
-    from gsg_core.graph_plot import FILL, render_graph_png
+    from gsg_core.graph.graph_plot import FILL, render_graph_png
 
     p = render_graph_png(room_map, tmp_path / "g.png")
     img = cv2.imread(str(p))

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from gsg_core.cli.main import main
-from gsg_core.store import load_map
+from gsg_core.io.store import load_map
 
 TINY = ["source.preset=small", "source.width=64", "source.height=48", "source.frames=4",
         "mapping.iterations=2", "mapping.iterations_first=4", "mapping.visible_pixels=20",
@@ -88,7 +88,7 @@ def test_resume_continues_where_it_stopped(tmp_path: Path, capsys) -> None:
 def test_crash_mid_run_keeps_last_checkpoint(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import gsg_core.mapper as mapper
+    import gsg_core.mapping.mapper as mapper
 
     m = tmp_path / "m"
     calls = {"n": 0}
@@ -174,9 +174,9 @@ def test_render_graph_dispatch(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) 
     import types
 
     called = {}
-    fake = types.ModuleType("gsg_core.graph_plot")
+    fake = types.ModuleType("gsg_core.graph.graph_plot")
     fake.render_graph_png = lambda m, out: called.setdefault("args", (m, out))
-    monkeypatch.setitem(sys.modules, "gsg_core.graph_plot", fake)
+    monkeypatch.setitem(sys.modules, "gsg_core.graph.graph_plot", fake)
     assert main(["-q", "render", "graph", "MAPDIR", "--out", str(tmp_path / "g.png")]) == 0
     assert called["args"] == ("MAPDIR", str(tmp_path / "g.png"))
 
@@ -216,7 +216,7 @@ def test_a_live_stream_of_unknown_length_maps(tmp_path) -> None:
     import mapping_scene as ms
 
     from gsg_core.interfaces import source_length
-    from gsg_core.mapper import resolve_run_config, run_mapping
+    from gsg_core.mapping.mapper import resolve_run_config, run_mapping
     from gsg_core.pipeline import build
 
     frames = ms.frames(2, 32, 24)

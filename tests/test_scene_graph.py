@@ -10,7 +10,7 @@ import pytest
 from scene_graph_scenes import ROOM, room_gaussians, room_table, true_on_edges
 
 from gsg_core.errors import MapFormatError
-from gsg_core.scene_graph import (
+from gsg_core.graph.scene_graph import (
     IN,
     ON,
     ROOM_ID,
@@ -214,7 +214,7 @@ def test_object_node_and_add_after_a_change():
     import torch
 
     from gsg_core.gaussians import MapObject
-    from gsg_core.scene_graph import nodes_from_table, object_node
+    from gsg_core.graph.scene_graph import nodes_from_table, object_node
 
     table, gauss = room_table(), room_gaussians()
     _, points = nodes_from_table(table, gauss)

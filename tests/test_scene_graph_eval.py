@@ -20,8 +20,8 @@ import gsg_core.registry as registry_mod
 from gsg_core.cli.main import main
 from gsg_core.evaluation.graph import evaluate_graph
 from gsg_core.evaluation.retrieval import GtObject, match_ground_truth
-from gsg_core.retrieval import query_map_from_graph
-from gsg_core.scene_graph import GraphConfig, build_scene_graph
+from gsg_core.graph.retrieval import query_map_from_graph
+from gsg_core.graph.scene_graph import GraphConfig, build_scene_graph
 
 
 def _gt(offset=100, relabel=None, reparent=None):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from gsg_core.errors import SourceError
-from gsg_core.frames import associate
+from gsg_core.io.frames import associate
 from gsg_core.types import PoseSource
 from gsg_plugins.sources.scannet import ScanNetConfig, ScanNetSource
 from gsg_plugins.sources.sevenscenes import SevenScenesConfig, SevenScenesSource
@@ -199,7 +199,7 @@ def test_tum_bad_input(tmp_path: Path) -> None:
 
 
 def test_undistortion_moves_pixels_as_opencv_predicts() -> None:
-    from gsg_core.frames import undistort_pair
+    from gsg_core.io.frames import undistort_pair
 
     K = np.array([[16.0, 0, 16.0], [0, 16.0, 12.0], [0, 0, 1]])  # wide angle: visible distortion
     dist = np.array((0.2624, -0.9531, -0.0054, 0.0026, 1.1633))  # TUM fr1

@@ -16,7 +16,7 @@ from mcap_ros2.writer import Writer  # noqa: E402
 
 from gsg_core.errors import SourceError  # noqa: E402
 from gsg_core.geometry import rotmat_to_quat_np  # noqa: E402
-from gsg_core.recording import MSGDEFS, FrameMcapWriter, McapTopics, ros_stamp  # noqa: E402
+from gsg_core.io.recording import MSGDEFS, FrameMcapWriter, McapTopics, ros_stamp  # noqa: E402
 from gsg_core.types import Camera, Frame, PoseSource  # noqa: E402
 from gsg_plugins.sources.mcap_source import McapConfig, McapSource  # noqa: E402
 

@@ -10,7 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-rs = pytest.importorskip("pyrealsense2")  # also skips when libusb-1.0 is missing
+try:
+    import pyrealsense2 as rs
+except ImportError as exc:  # not installed, or installed without libusb-1.0 on this machine
+    pytest.skip(f"pyrealsense2 cannot be imported here: {exc}", allow_module_level=True)
 
 from gsg_core.errors import SourceError  # noqa: E402
 from gsg_plugins.sources.realsense import (  # noqa: E402

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 import torch
 
-from gsg_core import ply, store
 from gsg_core.errors import MapFormatError
 from gsg_core.gaussians import Gaussians, ObjectTable
-from gsg_core.keyframes import Keyframe
+from gsg_core.io import ply, store
+from gsg_core.mapping.keyframes import Keyframe
 from gsg_core.types import Camera
 
 
@@ -242,7 +242,7 @@ _SAVER = """
 import sys, numpy as np, torch
 sys.path.insert(0, {tests!r})
 from test_store import make_map
-from gsg_core import store
+from gsg_core.io import store
 i = 0
 while True:
     gs, table = make_map(2000 + 10 * (i % 50), seed=i)

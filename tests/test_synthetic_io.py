@@ -30,8 +30,8 @@ from gsg_core.ground_truth import (
     write_queries_jsonl,
     write_semantic_points,
 )
+from gsg_core.io.synth import make_source, synthesize
 from gsg_core.registry import default_registry
-from gsg_core.synth import make_source, synthesize
 
 OPTS = {"preset": "small", "seed": 2, "frames": 5, "width": 128, "height": 96}
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from gsg_core.geometry import look_at_np
-from gsg_plugins.sources.synthetic_layout import Scene
-from gsg_plugins.sources.synthetic_raycast import (
+from gsg_plugins.sources.synthetic.layout import Scene
+from gsg_plugins.sources.synthetic.raycast import (
     BOX,
     CYLINDER,
     SPHERE,
@@ -22,7 +22,7 @@ from gsg_plugins.sources.synthetic_raycast import (
     shade,
     shade_linear,
 )
-from gsg_plugins.sources.synthetic_textures import Texture, value_noise, value_noise_numpy
+from gsg_plugins.sources.synthetic.textures import Texture, value_noise, value_noise_numpy
 
 W, H = 64, 48
 K = np.array([[50.0, 0, W / 2], [0, 50.0, H / 2], [0, 0, 1]])

@@ -12,8 +12,8 @@ from gsg_core.interfaces import FrameSource
 from gsg_core.registry import default_registry
 from gsg_core.types import PoseSource
 from gsg_plugins.sources.synthetic import SyntheticConfig, SyntheticSource
-from gsg_plugins.sources.synthetic_layout import build_scene
-from gsg_plugins.sources.synthetic_objects import ASSET_LABELS, CLASS_NAMES
+from gsg_plugins.sources.synthetic.layout import build_scene
+from gsg_plugins.sources.synthetic.objects import ASSET_LABELS, CLASS_NAMES
 
 SMALL = dict(preset="small", frames=6, width=80, height=60)
 
@@ -200,8 +200,8 @@ def test_edits_disappear_relocate_appear_and_move_assets():
 
 
 def test_added_objects_never_share_the_material_of_an_edited_one():
-    from gsg_plugins.sources.synthetic_edits import same_material
-    from gsg_plugins.sources.synthetic_layout import new_ordinary
+    from gsg_plugins.sources.synthetic.edits import same_material
+    from gsg_plugins.sources.synthetic.layout import new_ordinary
 
     rng = np.random.default_rng(0)
     scene = SyntheticSource(SyntheticConfig(preset="small", seed=0, frames=2)).scene

@@ -9,7 +9,7 @@ import torch
 
 from gsg_core.errors import ShapeError
 from gsg_core.geometry import look_at_np
-from gsg_core.tracking import (
+from gsg_core.mapping.tracking import (
     Tracker,
     TrackingConfig,
     constant_velocity_guess,
@@ -94,7 +94,7 @@ def _textured_view(renderer, boxes=(ds.BOX1, ds.BOX2), smooth=False):
 
 def test_image_jacobian_matches_finite_differences(renderer):
     from gsg_core.geometry import se3_exp
-    from gsg_core.tracking import _render_error, image_jacobian
+    from gsg_core.mapping.tracking import _render_error, image_jacobian
 
     g = _textured_view(renderer, boxes=(), smooth=True)  # wall, floor: smooth in the pose
     pose = ds.true_pose()
@@ -151,7 +151,7 @@ def test_image_jacobian_recovers_a_perturbation_on_a_textured_map(renderer, seed
 
 
 def test_downsample_observation_blocks_and_edges():
-    from gsg_core.tracking import downsample_observation
+    from gsg_core.mapping.tracking import downsample_observation
 
     cam = Camera(fx=100.0, fy=90.0, cx=41.0, cy=30.0, width=81, height=60)
     rgb = torch.rand(60, 81, 3)

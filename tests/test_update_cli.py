@@ -7,10 +7,10 @@ import json
 import pytest
 
 from gsg_core import hookimpl
-from gsg_core.changes import read_events
 from gsg_core.cli.main import main
+from gsg_core.dynamic.changes import read_events
+from gsg_core.io.store import load_map
 from gsg_core.registry import default_registry
-from gsg_core.store import load_map
 
 SCENE = ["--set", "source.preset=small", "--set", "source.frames=6", "--set", "source.width=96",
          "--set", "source.height=72", "--set", "mapping.visible_pixels=20",
@@ -85,7 +85,7 @@ WITHIN = [*SCENE, "--set", "source.frames=8", "--set", "source.visit=both",
 
 @pytest.mark.slow
 def test_run_detects_changes_within_one_sequence(tmp_path, capsys):
-    from gsg_core.mapper import resolve_run_config
+    from gsg_core.mapping.mapper import resolve_run_config
     from gsg_core.pipeline import build_one
 
     m = tmp_path / "m"

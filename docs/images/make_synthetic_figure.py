@@ -10,7 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from gsg_core.synth import make_source
+from gsg_core.io.synth import make_source
 
 OUT = Path(__file__).resolve().parent
 
@@ -51,7 +51,7 @@ def main() -> None:
         }
     )
     # the edited room rendered from the same poses as the first visit
-    from gsg_plugins.sources.synthetic_raycast import cast, shade
+    from gsg_plugins.sources.synthetic.raycast import cast, shade
 
     prims, room = after.scene.primitives(), after.scene.lit_room()
     strip = []

@@ -17,16 +17,16 @@ from collections import Counter
 import numpy as np
 import torch
 
-from gsg_core.classify import classify_objects
 from gsg_core.config import RunConfig, from_dict
 from gsg_core.evaluation.graph import evaluate_graph
 from gsg_core.evaluation.retrieval import GtObject, QuerySpec, evaluate_retrieval
 from gsg_core.gaussians import Gaussians, MapObject, ObjectTable
+from gsg_core.graph.classify import classify_objects
+from gsg_core.graph.retrieval import MODES, query_map_from_graph
+from gsg_core.graph.scene_graph import build_scene_graph
 from gsg_core.ground_truth import SceneGroundTruth, make_queries
 from gsg_core.pipeline import build_one
 from gsg_core.registry import Registry, default_registry
-from gsg_core.retrieval import MODES, query_map_from_graph
-from gsg_core.scene_graph import build_scene_graph
 
 
 def seen_only(gt: SceneGroundTruth) -> SceneGroundTruth:

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from gsg_core.mapper import peak_rss_mb
+from gsg_core.mapping.mapper import peak_rss_mb
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +44,7 @@ def _count_profile(counts: list[int]) -> dict[str, Any]:
 
 
 def _one_run(overrides: list[str], out: Path, config_path: str | None) -> tuple[Any, Any]:
-    from gsg_core.mapper import resolve_run_config, run_mapping
+    from gsg_core.mapping.mapper import resolve_run_config, run_mapping
 
     config = resolve_run_config(config_path, overrides)
     t = time.perf_counter()
@@ -56,8 +56,8 @@ def _one_run(overrides: list[str], out: Path, config_path: str | None) -> tuple[
 def _quality(config: Any, out: Path, train_every: int) -> tuple[dict, dict]:
     from gsg_core.evaluation.recon import evaluate_recon
     from gsg_core.evaluation.semseg import evaluate_semseg
+    from gsg_core.io.store import load_map
     from gsg_core.pipeline import build_one
-    from gsg_core.store import load_map
 
     saved = load_map(out)
     source = build_one(config, "source")
@@ -74,9 +74,9 @@ def _quality(config: Any, out: Path, train_every: int) -> tuple[dict, dict]:
 def revisit_growth(config: Any, map_dir: Path, n_frames: int) -> dict[str, Any]:
     """Map the first ``n_frames`` (already mapped) frames of the source again on top of the saved
     map and report how many Gaussians that adds: the count must stay bounded on revisits."""
-    from gsg_core.mapper import Mapper, MapState, is_held_out
+    from gsg_core.io.store import load_map
+    from gsg_core.mapping.mapper import Mapper, MapState, is_held_out
     from gsg_core.pipeline import build
-    from gsg_core.store import load_map
 
     saved = load_map(map_dir, keyframes=True)
     comps = build(config)

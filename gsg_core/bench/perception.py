@@ -1,7 +1,7 @@
 """Perception on single frames: the detector -> segmenter -> mask cleaning -> embedder chain with
 each stage timed (used by ``gsg detect`` and ``gsg bench perception``).
 
-The chain cleans the masks (gsg_core.masks: no overlaps, no small fragments) *before* the
+The chain cleans the masks (gsg_core.mapping.masks: no overlaps, no small fragments) *before* the
 embedder, so that an image embedder sees the final masks. Times are wall-clock per stage, in
 milliseconds, with ``time.perf_counter``.
 """
@@ -19,7 +19,7 @@ import numpy as np
 
 from gsg_core.config import RunConfig
 from gsg_core.errors import SourceError
-from gsg_core.masks import MaskCleanConfig, clean_detections
+from gsg_core.mapping.masks import MaskCleanConfig, clean_detections
 from gsg_core.pipeline import Perception, build_one
 from gsg_core.registry import Registry
 from gsg_core.types import Camera, Detection, Frame

@@ -8,8 +8,8 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass
 
+from gsg_core.io.synth import make_source
 from gsg_core.registry import Registry, default_registry
-from gsg_core.synth import make_source
 
 TARGET_SECONDS = 30.0
 

@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     res = run_chain(perception, frame, None if args.no_clean else clean_config(config))
     rows = detection_rows(res.detections)
     if args.out:
-        from gsg_core.overlay import draw_detections, save_image
+        from gsg_core.io.overlay import draw_detections, save_image
 
         save_image(args.out, draw_detections(frame.rgb, res.detections))
         log.info("overlay written to %s", args.out)

@@ -7,8 +7,8 @@ import argparse
 from gsg_core.cli.common import add_config_args, add_json_arg, emit_json
 from gsg_core.evaluation.graph import evaluate_graph
 from gsg_core.evaluation.retrieval import load_ground_truth, match_ground_truth
+from gsg_core.graph.retrieval import load_query_config, read_query_map
 from gsg_core.pipeline import build_one
-from gsg_core.retrieval import load_query_config, read_query_map
 
 HELP = "scene-graph category accuracy and 'on'-edge precision/recall against ground truth"
 DESCRIPTION = """Compare a map's scene graph with ground-truth objects (instances/objects.json of

@@ -12,8 +12,8 @@ from gsg_core.evaluation.retrieval import (
     load_queries,
     match_ground_truth,
 )
+from gsg_core.graph.retrieval import MODES, load_query_config, read_query_map
 from gsg_core.pipeline import build_one
-from gsg_core.retrieval import MODES, load_query_config, read_query_map
 
 HELP = "retrieval recall (R@1, R@2, R@3) per query type and mode"
 DESCRIPTION = """Evaluate text queries against a map.

@@ -30,9 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from gsg_core.evaluation.semseg import evaluate_semseg
     from gsg_core.ground_truth import read_semantic_points
-    from gsg_core.map_render import map_config
+    from gsg_core.io.map_render import map_config
+    from gsg_core.io.store import load_map
     from gsg_core.pipeline import build_one
-    from gsg_core.store import load_map
 
     saved = load_map(args.map)
     config = map_config(args.map, args.config, args.overrides)

@@ -6,9 +6,9 @@ import argparse
 from pathlib import Path
 
 from gsg_core.cli.common import add_config_args, add_json_arg, emit_json
+from gsg_core.graph.retrieval import load_query_config, read_query_map
+from gsg_core.graph.scene_graph import IN, ON, export_graphml, object_ids, save_graph
 from gsg_core.pipeline import build_one
-from gsg_core.retrieval import load_query_config, read_query_map
-from gsg_core.scene_graph import IN, ON, export_graphml, object_ids, save_graph
 
 HELP = "export a map's scene graph (GraphML or node-link JSON)"
 DESCRIPTION = """Write the scene graph of a map for other tools.

@@ -6,8 +6,8 @@ import argparse
 
 from gsg_core.cli.common import add_config_args, add_json_arg, emit_json
 from gsg_core.errors import ConfigError
+from gsg_core.graph.retrieval import MODES, load_query_config, read_query_map, retrieve
 from gsg_core.pipeline import build_one
-from gsg_core.retrieval import MODES, load_query_config, read_query_map, retrieve
 
 HELP = "find objects in a map by a text query (semantic, llm or hierarchical)"
 DESCRIPTION = """Rank the objects of a saved map for a text query.

@@ -7,8 +7,8 @@ import logging
 
 from gsg_core.cli.common import add_config_args, add_json_arg, emit_json
 from gsg_core.errors import ConfigError
-from gsg_core.frames import load_source
-from gsg_core.recording import FrameMcapWriter, record_frames
+from gsg_core.io.frames import load_source
+from gsg_core.io.recording import FrameMcapWriter, record_frames
 
 HELP = "record a RealSense stream (or any source) into an mcap file the mcap source replays"
 DESCRIPTION = """Record colour, depth (aligned, 16UC1 mm), CameraInfo and, when frames have one,

@@ -35,9 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.map == "graph" and args.graph_map is not None:
         try:
-            from gsg_core.graph_plot import render_graph_png
+            from gsg_core.graph.graph_plot import render_graph_png
         except ImportError as exc:
-            raise ConfigError(f"gsg render graph needs gsg_core.graph_plot, which is not "
+            raise ConfigError(f"gsg render graph needs gsg_core.graph.graph_plot, which is not "
                               f"available in this installation: {exc}") from None  # fmt: skip
         render_graph_png(args.graph_map, args.out)
         print(f"wrote {args.out}")
@@ -47,9 +47,15 @@ def run(args: argparse.Namespace) -> int:
                           f"'gsg render graph {args.graph_map}'?)")  # fmt: skip
     if args.frame is None and args.pose is None:
         raise ConfigError("give --frame K or --pose FILE")
-    from gsg_core.map_render import frame_at, map_config, read_pose_file, render_picture, write_png
+    from gsg_core.io.map_render import (
+        frame_at,
+        map_config,
+        read_pose_file,
+        render_picture,
+        write_png,
+    )
+    from gsg_core.io.store import load_map
     from gsg_core.pipeline import build_one
-    from gsg_core.store import load_map
 
     saved = load_map(args.map)
     config = map_config(args.map, args.config, args.overrides)

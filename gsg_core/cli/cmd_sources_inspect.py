@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from gsg_core.cli.common import add_config_args, add_json_arg, emit_json
-from gsg_core.frames import inspect_source, load_source
+from gsg_core.io.frames import inspect_source, load_source
 
 HELP = "show frame count, resolution, intrinsics, depth range and poses of a source"
 DESCRIPTION = """Open the run config's frame source and report what a run would see: frame count,

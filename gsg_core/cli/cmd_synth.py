@@ -68,7 +68,7 @@ def _options(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gsg_core.synth import synthesize
+    from gsg_core.io.synth import synthesize
 
     edits = {
         "disappear": args.disappear,

@@ -29,8 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from gsg_core.config import load_run_config
+    from gsg_core.dynamic.updater import run_update
     from gsg_core.logs import progress
-    from gsg_core.updater import run_update
 
     config = load_run_config(args.config, args.overrides)
     res = run_update(config, args.map, args.out, progress=None if args.json else progress)

@@ -15,8 +15,8 @@ from __future__ import annotations
 from collections import Counter
 
 from gsg_core.evaluation.retrieval import GtObject
-from gsg_core.retrieval import QueryMap
-from gsg_core.scene_graph import on_edges
+from gsg_core.graph.retrieval import QueryMap
+from gsg_core.graph.scene_graph import on_edges
 
 
 def evaluate_graph(qm: QueryMap, gt: dict[int, GtObject], match: dict[int, int]) -> dict:

@@ -104,7 +104,7 @@ def evaluate_recon(
 ) -> dict[str, Any]:
     """Metrics on the training views (every ``train_every``-th of them) and on all held-out views
     among the first ``frames_seen`` frames of ``source``."""
-    from gsg_core.mapper import is_held_out
+    from gsg_core.mapping.mapper import is_held_out
 
     ok, note = lpips_availability()
     model = _lpips_model() if ok else None

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from gsg_core.errors import ConfigError, LLMError, MapFormatError
-from gsg_core.retrieval import MODES, QueryMap, RetrievalConfig, retrieve
+from gsg_core.graph.retrieval import MODES, QueryMap, RetrievalConfig, retrieve
 
 log = logging.getLogger(__name__)
 

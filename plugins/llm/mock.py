@@ -97,7 +97,7 @@ class MockLLM:
         self.calls.append(("parse_query", query))
         p = self.parses.get(query.strip().lower())
         if p is None:
-            from gsg_core.retrieval import parse_query_rules
+            from gsg_core.graph.retrieval import parse_query_rules
 
             return parse_query_rules(query)
         if "target" not in p:

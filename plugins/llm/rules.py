@@ -312,7 +312,7 @@ class RulesClassifier:
         return out
 
     def parse_query(self, query: str) -> ParsedQuery:
-        from gsg_core.retrieval import parse_query_rules
+        from gsg_core.graph.retrieval import parse_query_rules
 
         return parse_query_rules(query)
 

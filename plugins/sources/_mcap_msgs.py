@@ -102,7 +102,7 @@ def decode_depth(msg, datatype: str, what: str, scale_16u: float) -> np.ndarray:
 
 def pose_to_matrix(position, orientation, what: str) -> np.ndarray:
     """geometry_msgs Point/Vector3 + Quaternion (x y z w) -> 4x4."""
-    from gsg_core.frames import pose_from_tum
+    from gsg_core.io.frames import pose_from_tum
 
     vals = [
         position.x,

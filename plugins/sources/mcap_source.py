@@ -25,7 +25,7 @@ from typing import Literal, Optional
 import numpy as np
 
 from gsg_core.errors import ShapeError, SourceError
-from gsg_core.frames import (
+from gsg_core.io.frames import (
     FrameOptions,
     RawFrame,
     SkipLog,

@@ -21,7 +21,14 @@ from typing import Any
 import numpy as np
 
 from gsg_core.errors import SourceError
-from gsg_core.frames import FrameOptions, RawFrame, SkipLog, check_sizes, finish_frame, output_size
+from gsg_core.io.frames import (
+    FrameOptions,
+    RawFrame,
+    SkipLog,
+    check_sizes,
+    finish_frame,
+    output_size,
+)
 from gsg_core.registry import Availability, PluginSpec, requires_modules
 from gsg_core.types import Camera, Frame
 

@@ -20,7 +20,7 @@ from typing import Optional
 import numpy as np
 
 from gsg_core.errors import SourceError
-from gsg_core.frames import (
+from gsg_core.io.frames import (
     FrameFiles,
     FrameOptions,
     IndexedSource,

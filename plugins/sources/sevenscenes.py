@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Optional
 
 from gsg_core.errors import SourceError
-from gsg_core.frames import (
+from gsg_core.io.frames import (
     FrameFiles,
     FrameOptions,
     IndexedSource,

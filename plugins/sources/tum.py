@@ -18,7 +18,7 @@ from typing import Literal, Optional
 import numpy as np
 
 from gsg_core.errors import SourceError
-from gsg_core.frames import (
+from gsg_core.io.frames import (
     FrameOptions,
     IndexedSource,
     PoseMode,

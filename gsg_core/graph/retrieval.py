@@ -26,14 +26,7 @@ import networkx as nx
 import numpy as np
 
 from gsg_core.errors import LLMError, MapFormatError, ShapeError
-from gsg_core.interfaces import (
-    LLMClassifier,
-    ObjectChooser,
-    ObjectSummary,
-    ParsedQuery,
-    QueryParser,
-)
-from gsg_core.scene_graph import (
+from gsg_core.graph.scene_graph import (
     ROOM_ID,
     GraphConfig,
     ObjectNode,
@@ -42,6 +35,13 @@ from gsg_core.scene_graph import (
     graph_from_dict,
     object_ids,
     parent,
+)
+from gsg_core.interfaces import (
+    LLMClassifier,
+    ObjectChooser,
+    ObjectSummary,
+    ParsedQuery,
+    QueryParser,
 )
 
 log = logging.getLogger(__name__)
@@ -145,20 +145,20 @@ def query_map_from_graph(
 def read_query_map(
     map_dir: str | Path, graph_cfg: GraphConfig | None = None, llm: LLMClassifier | None = None
 ) -> QueryMap:
-    """Load a saved map (``gsg_core.store.load_map``: format v1, checked) for querying.
+    """Load a saved map (``gsg_core.io.store.load_map``: format v1, checked) for querying.
 
     When the map holds no scene graph (``scene_graph.json`` is null) it is built here from the
     objects and Gaussians; objects without a category are then classified by ``llm`` first (when
     given; otherwise they count as Ordinary).
     """
-    from gsg_core.store import GRAPH, load_map
+    from gsg_core.io.store import GRAPH, load_map
 
     d = Path(map_dir)
     saved = load_map(d)
     if saved.graph is None:
         todo = [o for o in saved.objects if o.category is None]
         if todo and llm is not None:
-            from gsg_core.classify import classify_objects
+            from gsg_core.graph.classify import classify_objects
 
             classify_objects(todo, llm)
         g = build_scene_graph(saved.objects, saved.gaussians, graph_cfg or GraphConfig())
@@ -184,8 +184,8 @@ def load_query_config(
     section defaults to the one the map was built with (its manifest), so that query and object
     features live in the same space."""
     from gsg_core.config import apply_overrides, read_yaml, resolve
+    from gsg_core.io.store import read_manifest
     from gsg_core.registry import default_registry
-    from gsg_core.store import read_manifest
 
     data = read_yaml(config_path) if config_path is not None else {}
     origin = str(config_path) if config_path is not None else "<defaults>"

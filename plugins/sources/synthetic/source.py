@@ -28,7 +28,6 @@ from gsg_core.ground_truth import (
     SemanticPoints,
     support_from_parents,
 )
-from gsg_core.registry import PluginSpec
 from gsg_core.types import Camera, Frame, PoseSource
 
 log = logging.getLogger(__name__)
@@ -114,7 +113,7 @@ class SyntheticConfig:
 
 @dataclass
 class _Visit:
-    scene: object  # synthetic_layout.Scene
+    scene: object  # layout.Scene
     poses: np.ndarray  # [N,4,4] true camera-to-world
     odometry: np.ndarray | None  # [N,4,4] perturbed, or None
     tag: int  # 0 before, 1 after
@@ -124,9 +123,9 @@ class SyntheticSource:
     """Streams the frames of one or two visits of a synthetic scene."""
 
     def __init__(self, cfg: SyntheticConfig) -> None:
-        from gsg_plugins.sources.synthetic_edits import EditSpec, apply_edits
-        from gsg_plugins.sources.synthetic_layout import build_scene
-        from gsg_plugins.sources.synthetic_trajectory import loop_trajectory, vio_drift
+        from gsg_plugins.sources.synthetic.edits import EditSpec, apply_edits
+        from gsg_plugins.sources.synthetic.layout import build_scene
+        from gsg_plugins.sources.synthetic.trajectory import loop_trajectory, vio_drift
 
         self.cfg = cfg
         if cfg.visit == "before" and (
@@ -211,8 +210,8 @@ class SyntheticSource:
         return divmod(i, self.cfg.frames)
 
     def render(self, i: int):
-        """The noise-free render (synthetic_raycast.Shaded) of frame ``i``."""
-        from gsg_plugins.sources.synthetic_raycast import render_frame
+        """The noise-free render (raycast.Shaded) of frame ``i``."""
+        from gsg_plugins.sources.synthetic.raycast import render_frame
 
         vi, j = self._visit_of(i)
         v = self.visits[vi]
@@ -266,9 +265,9 @@ class SyntheticSource:
     def ground_truth(self) -> SceneGroundTruth:
         """Objects, support relations, labelled surface points and changes of the (last) visit."""
         if self._gt is None:
-            from gsg_plugins.sources.synthetic_edits import center_of
-            from gsg_plugins.sources.synthetic_objects import CLASS_NAMES
-            from gsg_plugins.sources.synthetic_points import semantic_points
+            from gsg_plugins.sources.synthetic.edits import center_of
+            from gsg_plugins.sources.synthetic.objects import CLASS_NAMES
+            from gsg_plugins.sources.synthetic.points import semantic_points
 
             v = self.visits[-1]
             objects = []
@@ -292,13 +291,3 @@ class SyntheticSource:
             )
         return self._gt
 
-
-PLUGIN_SPECS = [
-    PluginSpec(
-        "synthetic",
-        "source",
-        SyntheticConfig,
-        SyntheticSource,
-        "procedural furnished rooms (exact ray casting) with ground truth and scripted changes",
-    ),
-]

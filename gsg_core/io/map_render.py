@@ -23,8 +23,8 @@ def map_config(map_dir: str | Path, config_path: str | Path | None, overrides: l
     resolved config; ``--set`` overrides on top. A renderer recorded in the map that is not
     available here is replaced by ``auto``."""
     from gsg_core.config import apply_overrides, load_run_config, resolve
+    from gsg_core.io.store import read_manifest
     from gsg_core.registry import default_registry
-    from gsg_core.store import read_manifest
 
     if config_path is not None:
         return load_run_config(config_path, overrides)
@@ -112,7 +112,7 @@ def render_picture(
 
 def write_png(path: str | Path, rgb: np.ndarray) -> Path:
     """Write an RGB uint8 image as PNG (atomically)."""
-    from gsg_core.atomic import atomic_write_bytes
+    from gsg_core.io.atomic import atomic_write_bytes
 
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
     if not ok:

@@ -2,13 +2,13 @@
 
 ``Mapper.map_frame`` runs the steps of one frame in order:
 
-1. non-overlapping detection masks (gsg_core.masks.clean_detections: a pixel claimed by several
+1. non-overlapping detection masks (gsg_core.mapping.masks.clean_detections: a pixel claimed by several
    masks goes to the smallest mask; small fragments are dropped);
-2. 3D-2D association against the map's objects rendered into the view (gsg_core.association);
+2. 3D-2D association against the map's objects rendered into the view (gsg_core.mapping.association);
 3. fusion into the matched objects (running-mean feature, label histogram) or new objects;
-4. densification where the map does not explain the view (gsg_core.densify);
+4. densification where the map does not explain the view (gsg_core.mapping.densify);
 5. optimisation of colour + depth + instance-feature losses over the current frame and m keyframes
-   chosen by overlap and recency (gsg_core.losses, gsg_core.keyframes);
+   chosen by overlap and recency (gsg_core.mapping.losses, gsg_core.mapping.keyframes);
 6. pruning of near-transparent and oversized Gaussians;
 
 then stores a keyframe every n-th mapped frame. ``run_mapping`` drives it over a frame source with
@@ -28,30 +28,30 @@ from typing import Any
 import numpy as np
 import torch
 
-from gsg_core.association import Association, associate
-from gsg_core.changes import (
+from gsg_core.codebook import instance_feature
+from gsg_core.dynamic.changes import (
     ChangeDetector,
     announce_events,
     changes_files,
     collect_appearances,
     finalize_events,
 )
-from gsg_core.codebook import instance_feature
-from gsg_core.densify import (
+from gsg_core.errors import ConfigError, SourceError
+from gsg_core.gaussians import PARAM_NAMES, Gaussians, ObjectTable
+from gsg_core.interfaces import source_length
+from gsg_core.io.prefetch import prefetch
+from gsg_core.mapping.association import Association, associate
+from gsg_core.mapping.densify import (
     coarse_detail_mask,
     frame_offset,
     new_pixel_mask,
     seed_gaussians,
     subsample_grid,
 )
-from gsg_core.errors import ConfigError, SourceError
-from gsg_core.gaussians import PARAM_NAMES, Gaussians, ObjectTable
-from gsg_core.interfaces import source_length
-from gsg_core.keyframes import Keyframe, select_keyframes
-from gsg_core.losses import LossTerms, mapping_loss
-from gsg_core.masks import MaskCleanConfig, clean_detections
-from gsg_core.optim import SelectiveAdam
-from gsg_core.prefetch import prefetch
+from gsg_core.mapping.keyframes import Keyframe, select_keyframes
+from gsg_core.mapping.losses import LossTerms, mapping_loss
+from gsg_core.mapping.masks import MaskCleanConfig, clean_detections
+from gsg_core.mapping.optim import SelectiveAdam
 from gsg_core.types import Camera, Detection, Frame
 
 log = logging.getLogger(__name__)
@@ -69,7 +69,7 @@ class MappingConfig:
     w_geo: float = 0.5
     """Weight of the mask IoU in the association score (the semantic weight is 1 - w_geo)."""
     extend_overlap: float = 0.5
-    """Extension pass (gsg_core.association; gsg, not in the paper; 0 = off): an unmatched
+    """Extension pass (gsg_core.mapping.association; gsg, not in the paper; 0 = off): an unmatched
     detection joins the object whose rendered pixels overlap its mask by this fraction of the
     smaller of the two, if their s_sem >= ``extend_sim``."""
     extend_sim: float = 0.9
@@ -89,7 +89,7 @@ class MappingConfig:
     l1_weight: float = 0.8
     """Colour and feature losses: this x L1 + (1 - this) x (1 - SSIM)."""
     masks: MaskCleanConfig = field(default_factory=MaskCleanConfig)
-    """How detection masks are made non-overlapping and cleaned (gsg_core.masks)."""
+    """How detection masks are made non-overlapping and cleaned (gsg_core.mapping.masks)."""
     keyframe_every: int = 5
     """n: every n-th mapped frame becomes a keyframe."""
     n_keyframes: int = 4
@@ -116,13 +116,13 @@ class MappingConfig:
     """Densify also where the map's rendered colour is off by more than this mean absolute error
     (colour in [0, 1]; gsg, not in the paper; 0 = only the paper's silhouette/depth rule)."""
     optimizer: str = "selective_adam"
-    """``selective_adam`` (gsg_core.optim: only Gaussians with a gradient in a step move) or
+    """``selective_adam`` (gsg_core.mapping.optim: only Gaussians with a gradient in a step move) or
     ``adam`` (torch.optim.Adam: stale momentum keeps moving Gaussians outside the view; 1.4 dB
     lower after the final pass on the built-in scene)."""
     detail_radius_ratio: float = 2.0
     """Densify also where the Gaussians rendered at a pixel are on average more than this times
     the view's seeding radius and the colour is off by more than ``detail_color_error``
-    (gsg_core.densify.coarse_detail_mask; gsg, not in the paper; 0 = off)."""
+    (gsg_core.mapping.densify.coarse_detail_mask; gsg, not in the paper; 0 = off)."""
     detail_color_error: float = 0.05
     """Colour error (mean absolute, colour in [0, 1]) a coarse pixel needs to be densified."""
     lr_means: float = 5e-4
@@ -416,7 +416,7 @@ class Mapper:
         self.cfg = cfg
         self.renderer = renderer
         self.state = state or MapState()
-        # Added for dynamic updates (gsg_core.updater, issue 7): the first ``n_frozen`` Gaussians
+        # Added for dynamic updates (gsg_core.dynamic.updater, issue 7): the first ``n_frozen`` Gaussians
         # (the loaded map) take no part in optimisation or pruning, so objects the update does not
         # touch keep their Gaussians exactly. The updater keeps it in step with its deletions.
         self.n_frozen = 0
@@ -610,11 +610,11 @@ def peak_rss_mb() -> float:
 
 
 def build_graph_dict(state: MapState, llm: Any, graph_cfg: Any) -> tuple[dict | None, str]:
-    """Classify the objects with the LLM plugin and build the scene graph (gsg_core.scene_graph);
+    """Classify the objects with the LLM plugin and build the scene graph (gsg_core.graph.scene_graph);
     (None, why) when that module is not available."""
     try:
-        from gsg_core.classify import classify_objects
-        from gsg_core.scene_graph import build_scene_graph, graph_to_dict
+        from gsg_core.graph.classify import classify_objects
+        from gsg_core.graph.scene_graph import build_scene_graph, graph_to_dict
     except ImportError as exc:
         return None, f"scene graph not built: {exc}"
     if llm is not None and len(state.objects):
@@ -628,7 +628,7 @@ class WithinRunChanges:
     the camera looks elsewhere, within one long sequence.
 
     Before each frame is mapped, the objects of the map are judged against it and confirmed
-    changes deleted (gsg_core.changes.ChangeDetector, as in ``gsg update``; the keyframes and
+    changes deleted (gsg_core.dynamic.changes.ChangeDetector, as in ``gsg update``; the keyframes and
     the final-pass views are cleared so old views do not resurrect them). An object started in
     a frame where the map already rendered a surface over at least ``appeared_over_map`` of its
     mask counts as appeared (it stands where the map saw something else); objects started on
@@ -642,7 +642,7 @@ class WithinRunChanges:
         self.born: dict[int, tuple[int, float]] = {}
 
     def before_frame(self, frame: Frame, pose: np.ndarray, mapper: Mapper) -> None:
-        from gsg_core.tracking import frame_tensors
+        from gsg_core.mapping.tracking import frame_tensors
 
         if len(mapper.state.gaussians) == 0:
             return
@@ -674,9 +674,9 @@ def run_mapping(
     config when None); resume: a saved map to continue from (its frames_seen frames are skipped);
     progress: a wrapper ``progress(iterable, total=, desc=)`` for a progress bar.
     """
+    from gsg_core.io.store import config_to_dict, load_map, save_map
     from gsg_core.pipeline import build
     from gsg_core.registry import default_registry
-    from gsg_core.store import config_to_dict, load_map, save_map
 
     t_start = time.perf_counter()
     out = Path(out)
@@ -693,7 +693,7 @@ def run_mapping(
     resumed_from = state.frames_seen
     resumed_mapped = state.frames_mapped
     mapper = Mapper(cfg, comps.renderer, state)
-    from gsg_core.tracking import Tracker
+    from gsg_core.mapping.tracking import Tracker
 
     tracker = Tracker(comps.renderer, config.tracking)
     plain_cfg = config_to_dict(config)
@@ -785,8 +785,8 @@ def resolve_run_config(
     """The RunConfig of a ``gsg run``: the file (or defaults) plus ``--set`` overrides; when
     resuming without a file, the resumed map's own resolved config plus the overrides."""
     from gsg_core.config import apply_overrides, load_run_config, resolve
+    from gsg_core.io.store import read_manifest
     from gsg_core.registry import default_registry
-    from gsg_core.store import read_manifest
 
     if resume is None or config_path is not None:
         return load_run_config(config_path, overrides)

@@ -66,7 +66,7 @@ def gaussians_to_records(g: Gaussians) -> np.ndarray:
 
 
 def write_ply(path: str | Path, g: Gaussians) -> None:
-    """Write ``g`` as binary little-endian PLY (not atomic by itself: see gsg_core.store)."""
+    """Write ``g`` as binary little-endian PLY (not atomic by itself: see gsg_core.io.store)."""
     rec = gaussians_to_records(g)
     header = ["ply", "format binary_little_endian 1.0", "comment gsg map v1",
               f"element vertex {len(rec)}"]  # fmt: skip

@@ -3,11 +3,11 @@
 Per frame of the new sequence:
 
 1. pose: the source's pose refined against the map with the Gaussians fixed
-   (:class:`gsg_core.tracking.Tracker`; ground-truth poses pass through);
-2. change detection on the objects of the loaded map (:class:`gsg_core.changes.ChangeDetector`):
+   (:class:`gsg_core.mapping.tracking.Tracker`; ground-truth poses pass through);
+2. change detection on the objects of the loaded map (:class:`gsg_core.dynamic.changes.ChangeDetector`):
    candidates in the frustum, per-object verdict, multi-frame evidence, deletion of confirmed
    objects with their graph nodes, keyframes cleared;
-3. the mapping step of ``gsg run`` (:meth:`gsg_core.mapper.Mapper.map_frame`): association of the
+3. the mapping step of ``gsg run`` (:meth:`gsg_core.mapping.mapper.Mapper.map_frame`): association of the
    detections against the remaining objects, new objects for the rest, densification and
    optimisation. The loaded map's Gaussians are frozen (``Mapper.n_frozen``): only Gaussians added
    during the update are optimised or pruned, so objects the update does not touch keep their
@@ -17,8 +17,8 @@ The old visit's keyframes are not loaded (``keep_old_keyframes``): they show the
 changes that are not detected yet, and would pull new geometry towards the old state.
 
 At the end, disappearances and appearances are merged into 'moved' events
-(:func:`gsg_core.changes.finalize_events`), new objects are classified and added to the scene graph,
-and MAP2 is written with :func:`gsg_core.store.save_map` plus ``MAP2/changes.jsonl``.
+(:func:`gsg_core.dynamic.changes.finalize_events`), new objects are classified and added to the scene graph,
+and MAP2 is written with :func:`gsg_core.io.store.save_map` plus ``MAP2/changes.jsonl``.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from gsg_core.changes import (
+from gsg_core.dynamic.changes import (
     CHANGES_FILE,  # noqa: F401  (re-exported: the events file's name)
     ChangeDetector,
     ChangeEvent,
@@ -46,8 +46,8 @@ from gsg_core.errors import SourceError
 from gsg_core.gaussians import PARAM_NAMES, Gaussians, object_extents
 from gsg_core.geometry import ate_rmse
 from gsg_core.interfaces import source_length
-from gsg_core.prefetch import prefetch
-from gsg_core.tracking import Tracker, frame_tensors
+from gsg_core.io.prefetch import prefetch
+from gsg_core.mapping.tracking import Tracker, frame_tensors
 
 log = logging.getLogger(__name__)
 
@@ -181,11 +181,11 @@ def run_update(
     config: a gsg_core.config.RunConfig (mapping, tracking, update, graph sections are used);
     components: gsg_core.pipeline.Components (built from the config when None).
     """
-    from gsg_core import scene_graph as sg
-    from gsg_core.classify import classify_objects
-    from gsg_core.mapper import Mapper, MapState
+    from gsg_core.graph import scene_graph as sg
+    from gsg_core.graph.classify import classify_objects
+    from gsg_core.io.store import config_to_dict, load_map, save_map
+    from gsg_core.mapping.mapper import Mapper, MapState
     from gsg_core.pipeline import build
-    from gsg_core.store import config_to_dict, load_map, save_map
 
     ucfg = config.update
     out = Path(out)

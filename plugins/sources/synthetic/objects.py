@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gsg_plugins.sources.synthetic_raycast import BOX, CYLINDER, SPHERE
-from gsg_plugins.sources.synthetic_textures import Texture
+from gsg_plugins.sources.synthetic.raycast import BOX, CYLINDER, SPHERE
+from gsg_plugins.sources.synthetic.textures import Texture
 
 ASSET_LABELS = ("table", "desk", "cabinet", "sofa", "bed", "shelf", "counter")
 ORDINARY_LABELS = ("book", "cup", "bottle", "bowl", "laptop", "pillow", "plant", "box", "vase")

@@ -9,8 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from gsg_core.atomic import atomic_write_bytes
 from gsg_core.errors import ConfigError
+from gsg_core.io.atomic import atomic_write_bytes
 from gsg_core.types import Detection
 
 

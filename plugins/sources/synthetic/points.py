@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from gsg_plugins.sources.synthetic_layout import Scene
-from gsg_plugins.sources.synthetic_objects import CLASS_NAMES
-from gsg_plugins.sources.synthetic_raycast import BOX, CYLINDER, Primitive, cast, pixel_rays
+from gsg_plugins.sources.synthetic.layout import Scene
+from gsg_plugins.sources.synthetic.objects import CLASS_NAMES
+from gsg_plugins.sources.synthetic.raycast import BOX, CYLINDER, Primitive, cast, pixel_rays
 
 
 def _box_points(p: Primitive, spacing: float, rng: np.random.Generator) -> np.ndarray:

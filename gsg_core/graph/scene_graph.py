@@ -36,8 +36,8 @@ from typing import Literal
 import networkx as nx
 import numpy as np
 
-from gsg_core.atomic import atomic_write_text, atomic_write_with
 from gsg_core.errors import MapFormatError
+from gsg_core.io.atomic import atomic_write_text, atomic_write_with
 
 ROOM_ID = 0
 IN, ON = "in", "on"
@@ -47,7 +47,7 @@ GRAPH_VERSION = 1
 
 @dataclass
 class RetrievalConfig:
-    """Retrieval parameters (config section ``graph.retrieval``; used by gsg_core.retrieval)."""
+    """Retrieval parameters (config section ``graph.retrieval``; used by gsg_core.graph.retrieval)."""
 
     anchor_margin: float = 0.05
     """hierarchical: anchors whose similarity is within this of the best anchor's are kept."""

@@ -3,7 +3,7 @@
 Placement works on axis-aligned bounding boxes: nothing may overlap anything else (a small object
 may overlap only the asset it stands on), a clearance zone in front of the door stays free, and
 furniture stands against the walls with a table in the middle, so that the camera loop
-(synthetic_trajectory) runs through free space above the furniture.
+(trajectory) runs through free space above the furniture.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gsg_plugins.sources.synthetic_objects import (
+from gsg_plugins.sources.synthetic.objects import (
     ASSET_LABELS,
     BUILDERS,
     ORDINARY_LABELS,
@@ -29,7 +29,7 @@ from gsg_plugins.sources.synthetic_objects import (
     rot_z,
     tex,
 )
-from gsg_plugins.sources.synthetic_raycast import FloorShadow, Lighting, Primitive, Room
+from gsg_plugins.sources.synthetic.raycast import FloorShadow, Lighting, Primitive, Room
 
 WALL_YAW = {0: np.pi, 1: -np.pi / 2, 2: 0.0, 3: np.pi / 2}
 """Yaw that turns an object's back (local +y) to wall 0 (y-), 1 (x+), 2 (y+), 3 (x-)."""

@@ -15,9 +15,9 @@ import cv2
 import networkx as nx
 import numpy as np
 
-from gsg_core.atomic import atomic_write_bytes
 from gsg_core.errors import MapFormatError
-from gsg_core.scene_graph import IN, ON, ROOM_ID, load_graph, node, object_ids
+from gsg_core.graph.scene_graph import IN, ON, ROOM_ID, load_graph, node, object_ids
+from gsg_core.io.atomic import atomic_write_bytes
 
 # BGR
 FILL = {"Asset": (170, 205, 230), "Standalone": (235, 205, 160), "Ordinary": (175, 225, 175)}
@@ -34,7 +34,7 @@ def _graph_of(src: nx.DiGraph | str | Path) -> nx.DiGraph:
     if p.is_file():
         return load_graph(p)
     if p.is_dir():
-        from gsg_core.retrieval import read_query_map
+        from gsg_core.graph.retrieval import read_query_map
 
         return read_query_map(p).graph
     raise MapFormatError(f"no map or scene graph at {p}")

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gsg_plugins.sources.synthetic_textures import Texture, albedo
+from gsg_plugins.sources.synthetic.textures import Texture, albedo
 
 BOX, CYLINDER, SPHERE = 0, 1, 2
 _EPS = 1e-6

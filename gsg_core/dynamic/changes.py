@@ -28,7 +28,7 @@ Per frame, with the pose refined and the map rendered at it:
    (default 2) frames voted *changed* since its last *present* vote. One bad frame (motion blur, a
    tracking glitch) therefore deletes nothing, and a single *present* vote resets the count.
 4. **Local update** (:func:`delete_objects`): the object's Gaussians and its table entry go; the
-   graph node goes (see :mod:`gsg_core.scene_graph`); the mapping step that follows re-associates
+   graph node goes (see :mod:`gsg_core.graph.scene_graph`); the mapping step that follows re-associates
    the detections against the remaining objects and starts new objects for the rest; the keyframe
    list is cleared so that old views do not resurrect the deleted geometry.
 5. **Events** (:class:`EventStream`): "disappeared" for deletions, "appeared" for objects created
@@ -51,7 +51,6 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from gsg_core.atomic import atomic_write_text
 from gsg_core.errors import ShapeError
 from gsg_core.gaussians import (
     Gaussians,
@@ -61,6 +60,7 @@ from gsg_core.gaussians import (
     object_color,
     object_extents,
 )
+from gsg_core.io.atomic import atomic_write_text
 from gsg_core.metrics import ssim
 
 log = logging.getLogger(__name__)
@@ -658,7 +658,7 @@ def finalize_events(
 ) -> tuple[list[ChangeEvent], int]:
     """Turn the update's deletions and new objects into events, merging moves.
 
-    ``state`` has ``gaussians`` and ``objects`` (a gsg_core.mapper.MapState). Moves of assets and
+    ``state`` has ``gaussians`` and ``objects`` (a gsg_core.mapping.mapper.MapState). Moves of assets and
     what they carried are paired first (:func:`merge_carried`; carried objects still in the map
     lose their old Gaussians), then the rest (:func:`merge_moves`). A merged move relabels the new
     object's Gaussians and table entry with the old id, in place. The 'moved' event carries the
@@ -709,7 +709,7 @@ def events_jsonl(events: Iterable[ChangeEvent]) -> str:
 
 
 def changes_files(events: Iterable[ChangeEvent]) -> dict[str, str]:
-    """``{CHANGES_FILE: text}`` for ``gsg_core.store.save_map(extra_files=...)``, so the events
+    """``{CHANGES_FILE: text}`` for ``gsg_core.io.store.save_map(extra_files=...)``, so the events
     are saved inside the map's atomic swap."""
     return {CHANGES_FILE: events_jsonl(events)}
 
@@ -725,7 +725,7 @@ def announce_events(events: Iterable[ChangeEvent]) -> None:
 
 def write_events(path: str | Path, events: Iterable[ChangeEvent]) -> Path:
     """Write ``changes.jsonl`` atomically on its own (a map save passes it to
-    ``gsg_core.store.save_map(extra_files=...)`` instead, inside the map's swap)."""
+    ``gsg_core.io.store.save_map(extra_files=...)`` instead, inside the map's swap)."""
     return atomic_write_text(path, events_jsonl(events))
 
 
@@ -745,7 +745,7 @@ def read_events(path: str | Path) -> list[dict]:
 
 
 # ---------------------------------------------------------------------------------------------
-# the per-frame step (called by gsg_core.updater, and by the mapping loop of ``gsg run`` when
+# the per-frame step (called by gsg_core.dynamic.updater, and by the mapping loop of ``gsg run`` when
 # ``update.detect_changes`` is on)
 
 
@@ -765,7 +765,7 @@ class ChangeDetector:
     """Change detection on a map state (``gaussians``, ``objects``, ``keyframes``) frame by frame.
 
     ``graph`` (a scene-graph DiGraph, optional) is kept in step with deletions through
-    :func:`gsg_core.scene_graph.remove_object`. Deleting an Asset removes it; its children that
+    :func:`gsg_core.graph.scene_graph.remove_object`. Deleting an Asset removes it; its children that
     are not themselves confirmed changed are re-parented by the support rule (``asset_children:
     reparent``, the default), because an asset's absence says nothing about the objects that stood
     on it: each object's own evidence decides. If they went with the asset they collect their own
@@ -849,7 +849,7 @@ class ChangeDetector:
 
     def step_mapper(self, frame, pose: np.ndarray, rgb: torch.Tensor, depth: torch.Tensor,
                     mapper, graph=None) -> FrameChanges:  # fmt: skip
-        """:meth:`step` on a ``gsg_core.mapper.Mapper``'s state for one frame, keeping the mapper
+        """:meth:`step` on a ``gsg_core.mapping.mapper.Mapper``'s state for one frame, keeping the mapper
         in step: its frozen rows (``n_frozen``) lose the deleted ones before them, and its
         final-pass views are cleared when anything was deleted (old views must not resurrect
         it). Logs each deletion."""
@@ -863,7 +863,7 @@ class ChangeDetector:
         return fc
 
     def _delete(self, ids, frame_index, timestamp, state, graph, frozen_rows):
-        from gsg_core import scene_graph as sg
+        from gsg_core.graph import scene_graph as sg
 
         ids = list(ids)
         kids_of: dict[int, tuple[int, ...]] = {}

@@ -1,6 +1,6 @@
 """Mean SSIM of an image against a fixed target and its gradient, as numba loops (CPU).
 
-The same quantity as ``gsg_core.losses.fast_ssim`` (11x11 Gaussian window applied as a row pass
+The same quantity as ``gsg_core.mapping.losses.fast_ssim`` (11x11 Gaussian window applied as a row pass
 and a column pass, zero padding, 'same' size), computed in one call that also returns dSSIM/dx,
 so the mapping loss's backward is a multiplication. torch's grouped 1-D convolutions took
 ~14 ms per SSIM and backward at 320x240x3 on 2 cores (two per optimisation step); these loops

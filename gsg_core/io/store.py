@@ -1,7 +1,7 @@
 """Map format v1 on disk (docs/map-format.md): save atomically, load with checks.
 
     MAP/manifest.json         format name, version, frames seen, source, resolved config, counts
-    MAP/gaussians.ply         one vertex per Gaussian (gsg_core.ply)
+    MAP/gaussians.ply         one vertex per Gaussian (gsg_core.io.ply)
     MAP/objects.json          list of objects in id order
     MAP/object_features.npy   [n_objects, D] float32, same order
     MAP/scene_graph.json      node-link graph, or null when none was built
@@ -9,7 +9,7 @@
     MAP/keyframes.npz         optional: the mapper's keyframes, so that ``gsg run --resume`` picks
                               up where it stopped (not needed to use the map)
 
-A save builds the whole directory beside MAP and swaps it in (gsg_core.atomic.atomic_replace_dir),
+A save builds the whole directory beside MAP and swaps it in (gsg_core.io.atomic.atomic_replace_dir),
 so a crash or SIGKILL at any moment leaves the previous complete map (or the new one) in place.
 """
 
@@ -28,11 +28,11 @@ import numpy as np
 import yaml
 
 from gsg_core import __version__
-from gsg_core.atomic import atomic_replace_dir, recover_dir
 from gsg_core.errors import MapFormatError, ShapeError
 from gsg_core.gaussians import Gaussians, MapObject, ObjectTable, object_extents
-from gsg_core.keyframes import Keyframe, keyframes_from_arrays, keyframes_to_arrays
-from gsg_core.ply import read_ply, write_ply
+from gsg_core.io.atomic import atomic_replace_dir, recover_dir
+from gsg_core.io.ply import read_ply, write_ply
+from gsg_core.mapping.keyframes import Keyframe, keyframes_from_arrays, keyframes_to_arrays
 
 FORMAT_NAME = "gsg-map"
 FORMAT_VERSION = 1
@@ -270,7 +270,7 @@ def _parse_objects(p: Path, recs: Any, feats: np.ndarray, manifest: MapManifest)
 def load_map(path: str | Path, *, keyframes: bool = False) -> SavedMap:
     """Load map format v1, checking version, files and shapes; MapFormatError names what is wrong.
 
-    A crash between the two renames of a save is repaired first (gsg_core.atomic.recover_dir).
+    A crash between the two renames of a save is repaired first (gsg_core.io.atomic.recover_dir).
     ``keyframes=True`` also reads keyframes.npz when present (for resuming a run).
     """
     path = Path(path)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gsg_core.ground_truth import SceneChange
-from gsg_plugins.sources.synthetic_layout import (
+from gsg_plugins.sources.synthetic.layout import (
     Scene,
     SynthObject,
     fits,
@@ -28,7 +28,7 @@ from gsg_plugins.sources.synthetic_layout import (
     wall_length,
     wall_pose,
 )
-from gsg_plugins.sources.synthetic_objects import ASSET_LABELS
+from gsg_plugins.sources.synthetic.objects import ASSET_LABELS
 
 MIN_RELOCATION = 0.3
 """Metres an object's centre must move for a relocation to count."""

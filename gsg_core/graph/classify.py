@@ -74,9 +74,9 @@ def classify_and_build(table, gaussians, llm: LLMClassifier, cfg, reclassify: bo
     """The scene graph of a map, ready for ``store.save_map(graph=graph_to_dict(...))``.
 
     Objects without a category (every object with ``reclassify``) are classified by ``llm``
-    first; then :func:`gsg_core.scene_graph.build_scene_graph` with ``cfg`` (a GraphConfig).
+    first; then :func:`gsg_core.graph.scene_graph.build_scene_graph` with ``cfg`` (a GraphConfig).
     """
-    from gsg_core.scene_graph import build_scene_graph
+    from gsg_core.graph.scene_graph import build_scene_graph
 
     todo = [o for o in table if reclassify or o.category is None]
     if todo:

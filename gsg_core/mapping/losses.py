@@ -10,7 +10,7 @@ SSIM is gsg_core.metrics.ssim (11x11 Gaussian window, sigma 1.5, zero padding), 
 by ``fast_ssim``: the same value with the window applied as two 1-D passes over the five local
 statistics at once (the loss runs twice per optimisation step; the 2-D window cost ~25 % of a
 step at 320x240 on the CPU). On the CPU the fixed-target case runs as numba loops
-(gsg_core.ssim_numba) that return the value and its gradient together.
+(gsg_core.mapping.ssim_numba) that return the value and its gradient together.
 """
 
 from __future__ import annotations
@@ -89,12 +89,12 @@ class _SSIMWithTarget(torch.autograd.Function):
 
 class _SSIMWithTargetNumba(torch.autograd.Function):
     """Mean SSIM of a CPU image a [H,W,C] against a fixed target b: value and gradient from
-    gsg_core.ssim_numba in the forward (the mapping loss always runs backward), so the backward
+    gsg_core.mapping.ssim_numba in the forward (the mapping loss always runs backward), so the backward
     only scales the gradient."""
 
     @staticmethod
     def forward(ctx, a: torch.Tensor, b: torch.Tensor, window: int, sigma: float) -> torch.Tensor:
-        from gsg_core.ssim_numba import ssim_with_grad
+        from gsg_core.mapping.ssim_numba import ssim_with_grad
 
         g = gaussian_window(window, sigma, a.dtype).numpy()
         mean, grad = ssim_with_grad(a.detach().contiguous().numpy(), b.contiguous().numpy(), g,

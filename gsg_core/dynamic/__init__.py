@@ -1,0 +1,1 @@
+"""Change detection in a revisited room: per-object verdicts, deletions, change events."""

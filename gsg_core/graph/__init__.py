@@ -1,0 +1,1 @@
+"""The scene graph: categories from the LLM, support edges, language retrieval, floor plans."""
