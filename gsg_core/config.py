@@ -16,6 +16,7 @@ import re
 import types
 import typing
 from dataclasses import MISSING, dataclass, field
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal, Union
 
@@ -335,24 +336,50 @@ def pick_renderer(registry: Registry) -> str:
     return known[0]
 
 
+def config_data(
+    path: str | Path | None = None,
+    overrides: Sequence[str] = (),
+    *,
+    base: dict | None = None,
+    base_origin: str = "<defaults>",
+) -> tuple[dict, str]:
+    """The plain data of a run config and where it came from (for error messages): the YAML file
+    at ``path``, else ``base`` (e.g. a saved map's resolved config, from ``base_origin``), else
+    nothing (every section at its defaults); ``--set`` overrides on top."""
+    if path is not None:
+        data, origin = read_yaml(path), str(path)
+    else:
+        data, origin = dict(base or {}), base_origin
+    if overrides:
+        data = apply_overrides(data, list(overrides))
+        origin = f"{origin} + --set"
+    return data, origin
+
+
 def load_run_config(
-    path: str | Path | None, overrides: list[str] | None = None, registry: Registry | None = None
+    path: str | Path | None = None,
+    overrides: Sequence[str] | None = None,
+    registry: Registry | None = None,
+    *,
+    base: dict | None = None,
+    base_origin: str = "<defaults>",
 ) -> RunConfig:
-    """Read ``path`` (or defaults), apply ``--set`` overrides, and resolve against the registry."""
+    """The resolved RunConfig of :func:`config_data` (the one way every command builds its
+    config)."""
     from gsg_core.registry import default_registry
 
-    registry = registry or default_registry()
-    data = read_yaml(path) if path is not None else {}
-    origin = str(path) if path is not None else "<defaults>"
-    if overrides:
-        data = apply_overrides(data, overrides)
-        origin = f"{origin} + --set"
-    return resolve(data, registry, origin)
+    data, origin = config_data(path, overrides or (), base=base, base_origin=base_origin)
+    return resolve(data, registry or default_registry(), origin)
+
+
+def config_to_dict(config: RunConfig) -> dict[str, Any]:
+    """A RunConfig as plain data: what ``config.yaml`` and a map's manifest hold."""
+    return {s: to_dict(getattr(config, s)) for s in (*PLUGIN_SECTIONS, *core_sections())}
 
 
 def write_resolved(config: RunConfig, out_dir: str | Path, name: str = "config.yaml") -> Path:
     """Write the resolved config next to the outputs (atomically)."""
     from gsg_core.io.atomic import atomic_write_text
 
-    body = {s: to_dict(getattr(config, s)) for s in (*PLUGIN_SECTIONS, *core_sections())}
+    body = config_to_dict(config)
     return atomic_write_text(Path(out_dir) / name, yaml.safe_dump(body, sort_keys=False))

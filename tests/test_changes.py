@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 from collections import Counter
-from types import SimpleNamespace
 
 import dynscene as ds
 import numpy as np
@@ -31,6 +30,7 @@ from gsg_core.dynamic.changes import (
     write_events,
 )
 from gsg_core.gaussians import Gaussians, MapObject, ObjectTable
+from gsg_core.mapping.mapper import MapState
 
 OBJ_OUT = frozenset({"color", "depth", "silhouette"})
 
@@ -261,13 +261,13 @@ def test_geometry_an_update_added_to_a_deleted_object_becomes_a_new_object():
         g = g.cat(_gaussians_at({3: (0.6, 0.0, 0.5)}))
         table = _table({3: "sofa", 4: "lamp"})
         table[3].n_obs = 7
-        return SimpleNamespace(gaussians=g, objects=table, keyframes=[1])
+        return MapState(g, table, keyframes=[1], frozen_rows=20)
 
     state = setup()
     det = ChangeDetector(UpdateConfig(min_object_gaussians=5), renderer=None)
     det._first_obs = {3: 4, 4: 1}  # as recorded at the detector's first frame
-    gone, before = det._delete([3], 7, 0.7, state, None, frozen_rows=20)
-    assert before == 10 and gone[0].center == pytest.approx([0.0, 0.0, 0.5], abs=1e-6)
+    gone = det._delete([3], 7, 0.7, state, None)
+    assert state.frozen_rows == 10 and gone[0].center == pytest.approx([0.0, 0.0, 0.5], abs=1e-6)
     assert sorted(state.objects.ids()) == [4, 5] and len(state.gaussians) == 20
     new = state.objects[5]
     assert new.label == "sofa" and new.n_obs == 3
@@ -278,7 +278,8 @@ def test_geometry_an_update_added_to_a_deleted_object_becomes_a_new_object():
                         (UpdateConfig(min_object_gaussians=11), 20),
                         (UpdateConfig(min_object_gaussians=5), 0)):  # fmt: skip
         state = setup()
-        ChangeDetector(cfg, renderer=None)._delete([3], 7, 0.7, state, None, frozen)
+        state.frozen_rows = frozen
+        ChangeDetector(cfg, renderer=None)._delete([3], 7, 0.7, state, None)
         assert state.objects.ids() == [4] and len(state.gaussians) == 10
 
 
@@ -426,24 +427,24 @@ def test_objects_on_a_moved_asset_move_with_it():
         Appearance(20, "sofa", np.array([-0.4, 1.25, 0.45]) + shift, f, 8, 0.8),
         Appearance(21, "laptop", np.array([-1.02, 1.2, 0.52]), f, 9, 0.9),
     ]
-    state = SimpleNamespace(gaussians=g, objects=table)
-    events, rows = finalize_events(gone, new, state, UpdateConfig(), frozen_rows=10)
+    state = MapState(g, table, frozen_rows=10)
+    events = finalize_events(gone, new, state, UpdateConfig())
     kinds = sorted((e.type, e.object_id) for e in events)
     # the new laptop is laptop 7's new place, not laptop 15's: 15 stays a disappearance
     assert kinds == [("disappeared", 15), ("moved", 4), ("moved", 7)]
-    assert rows == 10  # laptop 7's old Gaussians (the first 10 rows) are gone
+    assert state.frozen_rows == 0  # laptop 7's old Gaussians (the first 10 rows) are gone
     ids = state.gaussians.object_ids
     assert int((ids == 7).sum()) == 10 and int((ids == 4).sum()) == 10 and len(ids) == 20
     laptop = next(e for e in events if e.object_id == 7)
     assert laptop.previous_center == pytest.approx([-0.4, 1.2, 0.5], abs=1e-6)
     assert laptop.center == pytest.approx([-1.02, 1.2, 0.52], abs=1e-6)
     # too far from where the shift puts it: not carried, the general merge decides
-    state2 = SimpleNamespace(gaussians=_gaussians_at({7: (-0.4, 1.2, 0.5), 20: (-1.0, 1.25, 0.45),
-                                                     21: (-1.6, 0.4, 0.52)}),
-                             objects=_table({7: "laptop", 20: "sofa", 21: "laptop"}))  # fmt: skip
+    state2 = MapState(_gaussians_at({7: (-0.4, 1.2, 0.5), 20: (-1.0, 1.25, 0.45),
+                                     21: (-1.6, 0.4, 0.52)}),
+                      _table({7: "laptop", 20: "sofa", 21: "laptop"}), frozen_rows=10)  # fmt: skip
     new[1] = Appearance(21, "laptop", np.array([-1.6, 0.4, 0.52]), f, 9, 0.9)
-    events2, rows2 = finalize_events(gone, new, state2, UpdateConfig(), frozen_rows=10)
-    assert rows2 == 0 and 7 in state2.objects
+    events2 = finalize_events(gone, new, state2, UpdateConfig())
+    assert state2.frozen_rows == 10 and 7 in state2.objects
     assert sorted((e.type, e.object_id) for e in events2) == [("moved", 4), ("moved", 15)]
 
 
@@ -459,9 +460,9 @@ def test_finalize_events_keeps_the_old_id_and_writes_jsonl(tmp_path):
         Appearance(5, "cup", np.array([2.0, 1.0, 0.5]), f, 7, 0.7),
         Appearance(6, "plant", np.array([1.0, 1.0, 1.0]), f, 14, 1.4),
     ]
-    state = SimpleNamespace(gaussians=g, objects=table)
-    events, rows = finalize_events(gone, new, state, UpdateConfig())
-    assert rows == 0
+    state = MapState(g, table)
+    events = finalize_events(gone, new, state, UpdateConfig())
+    assert state.frozen_rows == 0
     kinds = [(e.type, e.object_id) for e in events]
     assert kinds == [("moved", 1), ("disappeared", 3), ("appeared", 6)]
     # the moved cup now carries id 1 in the table and in the Gaussians; id 5 is gone
@@ -533,14 +534,15 @@ def test_detector_deletes_after_three_frames_and_reparents_children():
     pose = ds.true_pose()
     rgb, depth, _ = ds.observe([ds.BOX2], pose)  # box 1 is gone
     n0 = len(state.gaussians)
+    state.frozen_rows = n0
     rows1 = int((state.gaussians.object_ids == 1).sum())
     for k in range(2):
-        fc = det.step(k, 0.1 * k, ds.CAMERA, pose, rgb, depth, state, graph, frozen_rows=n0)
+        fc = det.step(k, 0.1 * k, ds.CAMERA, pose, rgb, depth, state, graph)
         assert not fc.deleted and 1 in state.objects and state.keyframes
-    fc = det.step(2, 0.2, ds.CAMERA, pose, rgb, depth, state, graph, frozen_rows=n0)
+    fc = det.step(2, 0.2, ds.CAMERA, pose, rgb, depth, state, graph)
     assert [d.object_id for d in fc.deleted] == [1]
     assert fc.deleted[0].label == "table" and fc.deleted[0].frame == 2
-    assert fc.rows_deleted_before == rows1
+    assert fc.rows_deleted_before == rows1 and state.frozen_rows == n0 - rows1
     assert 1 not in state.objects and int((state.gaussians.object_ids == 1).sum()) == 0
     assert len(state.gaussians) == n0 - rows1
     assert state.keyframes == []  # cleared
@@ -565,7 +567,7 @@ def test_detector_one_bad_frame_deletes_nothing():
 
 
 def test_new_object_fragments_are_merged_into_one_appearance():
-    from gsg_core.dynamic.updater import merge_fragments
+    from gsg_core.dynamic.fragments import merge_fragments
     from gsg_core.mapping.mapper import MapState
 
     g = _gaussians_at({5: (1.0, 1.0, 1.0), 6: (1.05, 1.0, 1.0), 7: (3.0, 0.0, 0.0),
@@ -582,7 +584,7 @@ def test_new_object_fragments_are_merged_into_one_appearance():
 
 
 def test_new_pieces_of_one_large_object_are_merged_by_box_gap():
-    from gsg_core.dynamic.updater import box_gap, merge_fragments
+    from gsg_core.dynamic.fragments import box_gap, merge_fragments
     from gsg_core.mapping.mapper import MapState
 
     assert box_gap(np.zeros(3), np.ones(3), np.array([1.5, 0, 0]), np.array([2.0, 1, 1])) == 0.5
@@ -606,13 +608,13 @@ def test_a_deleted_object_is_reported_where_the_loaded_map_had_it():
     # place, associated with it before the evidence deleted it)
     g = _gaussians_at({3: (0.0, 0.0, 0.5), 4: (2.0, 0.0, 0.5)})
     g = g.cat(_gaussians_at({3: (0.6, 0.0, 0.5)}))
-    state = SimpleNamespace(gaussians=g, objects=_table({3: "sofa", 4: "lamp"}), keyframes=[1])
+    state = MapState(g, _table({3: "sofa", 4: "lamp"}), keyframes=[1], frozen_rows=20)
     det = ChangeDetector(UpdateConfig(), renderer=None)
-    gone, before = det._delete([3], 7, 0.7, state, None, frozen_rows=20)
-    assert before == 10 and [d.object_id for d in gone] == [3]
+    gone = det._delete([3], 7, 0.7, state, None)
+    assert state.frozen_rows == 10 and [d.object_id for d in gone] == [3]
     assert gone[0].center == pytest.approx([0.0, 0.0, 0.5], abs=1e-6)
     assert 3 not in state.objects and len(state.gaussians) == 10 and state.keyframes == []
     # without loaded rows of it (within one run), all its Gaussians count
-    state = SimpleNamespace(gaussians=g, objects=_table({3: "sofa", 4: "lamp"}), keyframes=[])
-    gone, _ = ChangeDetector(UpdateConfig(), renderer=None)._delete([3], 7, 0.7, state, None, 0)
+    state = MapState(g, _table({3: "sofa", 4: "lamp"}))
+    gone = ChangeDetector(UpdateConfig(), renderer=None)._delete([3], 7, 0.7, state, None)
     assert gone[0].center == pytest.approx([0.3, 0.0, 0.5], abs=1e-6)

@@ -128,7 +128,7 @@ def test_final_refinement_lowers_the_keyframe_loss(renderer) -> None:
     det = ms.OracleDetector()
     for f in frames:
         m.map_frame(f, det(f), f.pose)
-    m.n_frozen = 10
+    m.state.frozen_rows = 10
     before = m.state.gaussians
     frozen = before.means[:10].clone()
     first = m.refine(1)
@@ -160,14 +160,14 @@ def test_final_pass_uses_every_mapped_frame(renderer) -> None:
     for f in frames:
         m.map_frame(f, [], f.pose)
     assert [k.index for k in m.state.keyframes] == [0, 3]
-    assert [v.index for v in m.final_views] == [0, 1, 2, 3, 4]
+    assert [v.index for v in m.state.final_views] == [0, 1, 2, 3, 4]
     m = Mapper(small_cfg(final_views="keyframes"), renderer)
     m.map_frame(frames[0], [], frames[0].pose)
-    assert m.final_views == []
+    assert m.state.final_views == []
     thin = Mapper(small_cfg(iterations=0, iterations_first=0, final_max_views=3), renderer)
     for f in frames:
         thin.map_frame(f, [], f.pose)
-    assert [v.index for v in thin.final_views] == [0, 2, 4]  # every other one dropped when full
+    assert [v.index for v in thin.state.final_views] == [0, 2, 4]  # every other one dropped when full
 
 
 def test_holdout_rule() -> None:

@@ -89,6 +89,7 @@ def test_crash_mid_run_keeps_last_checkpoint(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     import gsg_core.mapping.mapper as mapper
+    import gsg_core.run as run
 
     m = tmp_path / "m"
     calls = {"n": 0}
@@ -102,13 +103,13 @@ def test_crash_mid_run_keeps_last_checkpoint(
 
     monkeypatch.setattr(mapper.Mapper, "map_frame", crashing)
     with pytest.raises(RuntimeError, match="simulated"):
-        mapper.run_mapping(
-            mapper.resolve_run_config(None, [*TINY, "mapping.checkpoint_every=1"]), m
+        run.run_mapping(
+            run.resolve_run_config(None, [*TINY, "mapping.checkpoint_every=1"]), m
         )
     saved = load_map(m)
     assert saved.manifest.frames_seen == 2 and saved.manifest.stats["frames_mapped"] == 2
     monkeypatch.setattr(mapper.Mapper, "map_frame", real)
-    res = mapper.run_mapping(mapper.resolve_run_config(None, [], resume=m), m, resume=m)
+    res = run.run_mapping(run.resolve_run_config(None, [], resume=m), m, resume=m)
     assert res.resumed_from == 2 and res.frames_seen == 4
 
 
@@ -216,8 +217,8 @@ def test_a_live_stream_of_unknown_length_maps(tmp_path) -> None:
     import mapping_scene as ms
 
     from gsg_core.interfaces import source_length
-    from gsg_core.mapping.mapper import resolve_run_config, run_mapping
     from gsg_core.pipeline import build
+    from gsg_core.run import resolve_run_config, run_mapping
 
     frames = ms.frames(2, 32, 24)
     live = _LiveStream(frames)

@@ -85,7 +85,7 @@ WITHIN = [*SCENE, "--set", "source.frames=8", "--set", "source.visit=both",
 
 @pytest.mark.slow
 def test_run_detects_changes_within_one_sequence(tmp_path, capsys):
-    from gsg_core.mapping.mapper import resolve_run_config
+    from gsg_core.run import resolve_run_config
     from gsg_core.pipeline import build_one
 
     m = tmp_path / "m"

@@ -44,7 +44,7 @@ def _count_profile(counts: list[int]) -> dict[str, Any]:
 
 
 def _one_run(overrides: list[str], out: Path, config_path: str | None) -> tuple[Any, Any]:
-    from gsg_core.mapping.mapper import resolve_run_config, run_mapping
+    from gsg_core.run import resolve_run_config, run_mapping
 
     config = resolve_run_config(config_path, overrides)
     t = time.perf_counter()

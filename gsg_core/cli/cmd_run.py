@@ -32,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from gsg_core.logs import progress
-    from gsg_core.mapping.mapper import resolve_run_config, run_mapping, summary_dict
+    from gsg_core.run import resolve_run_config, run_mapping, summary_dict
 
     overrides = list(args.overrides)
     if args.checkpoint_every is not None:

@@ -29,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from gsg_core.config import load_run_config
-    from gsg_core.dynamic.updater import run_update
+    from gsg_core.run import run_update
     from gsg_core.logs import progress
 
     config = load_run_config(args.config, args.overrides)

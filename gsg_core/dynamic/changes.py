@@ -1,4 +1,4 @@
-"""Change detection and the local map/graph update (issue: dynamic updates).
+"""Change detection and the local map/graph update.
 
 Per frame, with the pose refined and the map rendered at it:
 
@@ -47,6 +47,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
 
+import networkx as nx
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -60,8 +61,11 @@ from gsg_core.gaussians import (
     object_color,
     object_extents,
 )
+from gsg_core.graph import scene_graph as sg
 from gsg_core.io.atomic import atomic_write_text
+from gsg_core.mapping.mapper import MapState
 from gsg_core.metrics import ssim
+from gsg_core.types import Camera
 
 log = logging.getLogger(__name__)
 
@@ -110,7 +114,7 @@ class UpdateConfig:
     color_fraction: float = 0.4
     """Changed also when more than this fraction of the compared pixels differ in colour by more
     than ``color_tolerance`` (gsg; 0 = off): SSIM hardly sees a flat surface replaced by another
-    flat surface of another colour. On the 10 benchmark scenes of session 5 the unchanged objects'
+    flat surface of another colour. On the 10 scenes of ``gsg bench dynamic`` the unchanged objects'
     votes reached 0.33 (99th percentile 0.25), the changed objects' median was 0.80."""
     color_tolerance: float = 0.15
     """Mean absolute RGB difference (colour in [0, 1]) that counts a pixel as differing."""
@@ -166,6 +170,35 @@ class UpdateConfig:
     until the evidence deletes it), and deleting them leaves the last frames to map it again."""
     asset_children: Literal["reparent", "delete"] = "reparent"
     """Deleting an Asset: re-parent children still in the map by the support rule, or delete them."""
+
+    def __post_init__(self) -> None:
+        from gsg_core.errors import ConfigError
+
+        for name in ("frustum_fraction", "object_silhouette", "visible_fraction", "depth_fraction",
+                     "front_fraction", "vacated_fraction", "color_fraction", "color_tolerance",
+                     "appeared_over_map", "moved_max_histogram"):  # fmt: skip
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"update.{name} must be in [0, 1], got {getattr(self, name)}")
+        for name in ("change_threshold", "moved_feature_similarity"):
+            if not -1.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"update.{name} must be in [-1, 1], got {getattr(self, name)}")
+        for name in ("mask_erosion", "occlusion_tolerance", "min_pixels", "depth_tolerance",
+                     "depth_tolerance_rel", "vacated_erosion", "min_judged_gaussians",
+                     "min_object_gaussians", "moved_max_chroma", "carried_distance",
+                     "fragment_distance", "fragment_gap", "min_appeared_observations"):  # fmt: skip
+            if not getattr(self, name) >= 0 or not math.isfinite(getattr(self, name)):
+                raise ConfigError(f"update.{name} must be >= 0, got {getattr(self, name)}")
+        ratio = self.moved_max_brightness_ratio
+        if not (ratio == 0 or 1.0 <= ratio < math.inf):
+            raise ConfigError(
+                f"update.moved_max_brightness_ratio must be 0 (not used) or >= 1, got {ratio}"
+            )
+        if self.evidence_frames < 1:
+            raise ConfigError(f"update.evidence_frames must be >= 1, got {self.evidence_frames}")
+        if not 0.0 < self.depth_error_factor < math.inf:
+            raise ConfigError(
+                f"update.depth_error_factor must be > 0, got {self.depth_error_factor}"
+            )
 
 
 Verdict = Literal["present", "changed", "occluded", "unknown"]
@@ -339,12 +372,12 @@ def frozen_rows_of(gaussians: Gaussians, ids: list[int], frozen_rows: int) -> to
     return torch.isin(loaded, torch.tensor(ids, dtype=loaded.dtype))
 
 
-def delete_from_state(state, ids: list[int], frozen_rows: int = 0) -> int:
-    """:func:`delete_objects` on ``state.gaussians`` / ``state.objects`` in place; returns how many
-    of the deleted Gaussians lay in the first ``frozen_rows`` rows (the caller's frozen count
-    shrinks by that)."""
-    before = int(frozen_rows_of(state.gaussians, ids, frozen_rows).sum())
+def delete_from_state(state: MapState, ids: list[int]) -> int:
+    """:func:`delete_objects` on ``state.gaussians`` / ``state.objects``; ``state.frozen_rows``
+    loses the deleted Gaussians that lay in the frozen rows. Returns how many those were."""
+    before = int(frozen_rows_of(state.gaussians, ids, state.frozen_rows).sum())
     state.gaussians = delete_objects(state.gaussians, state.objects, ids)
+    state.frozen_rows -= before
     return before
 
 
@@ -652,21 +685,21 @@ def merge_carried(
 def finalize_events(
     gone: list[Disappearance],
     new: list[Appearance],
-    state,
+    state: MapState,
     cfg: UpdateConfig,
-    frozen_rows: int = 0,
-) -> tuple[list[ChangeEvent], int]:
-    """Turn the update's deletions and new objects into events, merging moves.
+) -> list[ChangeEvent]:
+    """Turn a run's deletions and new objects into events, merging moves.
 
-    ``state`` has ``gaussians`` and ``objects`` (a gsg_core.mapping.mapper.MapState). Moves of assets and
-    what they carried are paired first (:func:`merge_carried`; carried objects still in the map
-    lose their old Gaussians), then the rest (:func:`merge_moves`). A merged move relabels the new
-    object's Gaussians and table entry with the old id, in place. The 'moved' event carries the
+    Moves of assets and what they carried are paired first (:func:`merge_carried`; carried
+    objects still in the map lose their old Gaussians, and ``state.frozen_rows`` those of them it
+    counted), then the rest (:func:`merge_moves`). A merged move relabels the new object's
+    Gaussians and table entry with the old id, in place. The 'moved' event carries the
     frame/timestamp of whichever of the two happened later. Events are sorted by frame, then type,
-    then id. Returns (events, how many deleted Gaussians lay in the first ``frozen_rows`` rows).
+    then id.
     """
     carried, gone, new, stale = merge_carried(gone, new, state, cfg)
-    rows_before = delete_from_state(state, stale, frozen_rows) if stale else 0
+    if stale:
+        delete_from_state(state, stale)
     pairs, lone_gone, lone_new = merge_moves(gone, new, cfg.moved_feature_similarity,
                                              *_colour_limits(cfg))  # fmt: skip
     gaussians, objects = state.gaussians, state.objects
@@ -700,7 +733,7 @@ def finalize_events(
         )
     order = {"disappeared": 0, "moved": 1, "appeared": 2}
     events.sort(key=lambda e: (e.frame, order[e.type], e.object_id))
-    return events, rows_before
+    return events
 
 
 def events_jsonl(events: Iterable[ChangeEvent]) -> str:
@@ -745,8 +778,8 @@ def read_events(path: str | Path) -> list[dict]:
 
 
 # ---------------------------------------------------------------------------------------------
-# the per-frame step (called by gsg_core.dynamic.updater, and by the mapping loop of ``gsg run`` when
-# ``update.detect_changes`` is on)
+# the per-frame step (called by the run loop, gsg_core.run: in ``gsg update``, and in ``gsg run``
+# when ``update.detect_changes`` is on)
 
 
 @dataclass
@@ -758,11 +791,11 @@ class FrameChanges:
     deleted: list[Disappearance] = field(default_factory=list)
     """Objects confirmed changed and deleted in this frame (asset children included)."""
     rows_deleted_before: int = 0
-    """How many deleted Gaussians lay before the ``frozen_rows`` given to ``step``."""
+    """How many deleted Gaussians lay in the state's frozen rows."""
 
 
 class ChangeDetector:
-    """Change detection on a map state (``gaussians``, ``objects``, ``keyframes``) frame by frame.
+    """Change detection on a map state (gsg_core.mapping.mapper.MapState) frame by frame.
 
     ``graph`` (a scene-graph DiGraph, optional) is kept in step with deletions through
     :func:`gsg_core.graph.scene_graph.remove_object`. Deleting an Asset removes it; its children that
@@ -787,18 +820,18 @@ class ChangeDetector:
         self,
         frame_index: int,
         timestamp: float,
-        camera,
+        camera: Camera,
         pose: np.ndarray,
         rgb: torch.Tensor,
         depth: torch.Tensor,
-        state,
-        graph=None,
-        frozen_rows: int = 0,
+        state: MapState,
+        graph: nx.DiGraph | None = None,
     ) -> FrameChanges:
         """Judge the candidate objects in this view and delete those confirmed changed.
 
-        rgb [H,W,3] in [0,1], depth [H,W] metres. Mutates ``state.gaussians``, ``state.objects``,
-        ``state.keyframes`` (cleared when anything was deleted) and ``graph``.
+        rgb [H,W,3] in [0,1], depth [H,W] metres. Deletes from ``state`` (its Gaussians, objects
+        and frozen rows; its keyframes and final-pass views are cleared when anything was
+        deleted, so that old views do not resurrect it) and from ``graph``. Logs each deletion.
         """
         cfg = self.cfg
         out = FrameChanges()
@@ -842,29 +875,16 @@ class ChangeDetector:
                 if self.log.add(frame_index, ev):
                     confirmed.append(oid)
         if confirmed:
-            out.deleted, out.rows_deleted_before = self._delete(
-                confirmed, frame_index, timestamp, state, graph, frozen_rows
-            )
+            before = state.frozen_rows
+            out.deleted = self._delete(confirmed, frame_index, timestamp, state, graph)
+            out.rows_deleted_before = before - state.frozen_rows
+        for d in out.deleted:
+            log.info("frame %d: object %d (%s) gone", frame_index, d.object_id, d.label)
         return out
 
-    def step_mapper(self, frame, pose: np.ndarray, rgb: torch.Tensor, depth: torch.Tensor,
-                    mapper, graph=None) -> FrameChanges:  # fmt: skip
-        """:meth:`step` on a ``gsg_core.mapping.mapper.Mapper``'s state for one frame, keeping the mapper
-        in step: its frozen rows (``n_frozen``) lose the deleted ones before them, and its
-        final-pass views are cleared when anything was deleted (old views must not resurrect
-        it). Logs each deletion."""
-        fc = self.step(frame.index, frame.timestamp, frame.camera, pose, rgb, depth, mapper.state,
-                       graph, frozen_rows=mapper.n_frozen)  # fmt: skip
-        mapper.n_frozen -= fc.rows_deleted_before
-        if fc.deleted:
-            mapper.final_views.clear()
-        for d in fc.deleted:
-            log.info("frame %d: object %d (%s) gone", frame.index, d.object_id, d.label)
-        return fc
-
-    def _delete(self, ids, frame_index, timestamp, state, graph, frozen_rows):
-        from gsg_core.graph import scene_graph as sg
-
+    def _delete(self, ids: list[int], frame_index: int, timestamp: float, state: MapState,
+                graph: nx.DiGraph | None) -> list[Disappearance]:  # fmt: skip
+        frozen_rows = state.frozen_rows
         ids = list(ids)
         kids_of: dict[int, tuple[int, ...]] = {}
         if graph is not None and self.graph_cfg is not None:
@@ -911,10 +931,12 @@ class ChangeDetector:
             for oid in ids:
                 self._split_new_rows(oid, state, frozen_rows)
         state.gaussians = delete_objects(state.gaussians, state.objects, ids)
+        state.frozen_rows -= int(in_loaded.sum())
         state.keyframes.clear()  # old views must not resurrect the deleted geometry
-        return gone, int(in_loaded.sum())
+        state.final_views.clear()
+        return gone
 
-    def _split_new_rows(self, oid: int, state, frozen_rows: int) -> None:
+    def _split_new_rows(self, oid: int, state: MapState, frozen_rows: int) -> None:
         """``keep_new_geometry``: the rows after ``frozen_rows`` of object ``oid`` become a new
         object (same label and feature; its observations are those ``oid`` gained since the
         detector started), unless there are fewer than ``min_object_gaussians`` of them."""

@@ -183,9 +183,8 @@ def load_query_config(
     """The run config for querying a map: ``config_path`` + ``overrides``, where the embedder
     section defaults to the one the map was built with (its manifest), so that query and object
     features live in the same space."""
-    from gsg_core.config import apply_overrides, read_yaml, resolve
+    from gsg_core.config import load_run_config, read_yaml
     from gsg_core.io.store import read_manifest
-    from gsg_core.registry import default_registry
 
     data = read_yaml(config_path) if config_path is not None else {}
     origin = str(config_path) if config_path is not None else "<defaults>"
@@ -197,10 +196,7 @@ def load_query_config(
         if isinstance(emb, dict) and isinstance(emb.get("type"), str):
             data["embedder"] = emb
             origin += f" + embedder of {Path(map_dir) / 'manifest.json'}"
-    if overrides:
-        data = apply_overrides(data, list(overrides))
-        origin += " + --set"
-    return resolve(data, registry or default_registry(), origin)
+    return load_run_config(None, overrides, registry, base=data, base_origin=origin)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -11,8 +11,9 @@
    chosen by overlap and recency (gsg_core.mapping.losses, gsg_core.mapping.keyframes);
 6. pruning of near-transparent and oversized Gaussians;
 
-then stores a keyframe every n-th mapped frame. ``run_mapping`` drives it over a frame source with
-perception, optional pose refinement, checkpoints, resume, the scene graph and the final save.
+then stores a keyframe every n-th mapped frame. The run loop drives it over a frame source with
+perception, pose tracking, change detection, checkpoints, the scene graph and the save
+(gsg_core.run).
 """
 
 from __future__ import annotations
@@ -29,13 +30,6 @@ import numpy as np
 import torch
 
 from gsg_core.codebook import instance_feature
-from gsg_core.dynamic.changes import (
-    ChangeDetector,
-    announce_events,
-    changes_files,
-    collect_appearances,
-    finalize_events,
-)
 from gsg_core.errors import ConfigError, SourceError
 from gsg_core.gaussians import PARAM_NAMES, Gaussians, ObjectTable
 from gsg_core.interfaces import source_length
@@ -128,13 +122,13 @@ class MappingConfig:
     lr_means: float = 5e-4
     """Adam learning rate of the Gaussian centres (metres)."""
     lr_log_radii: float = 2e-3
-    """Adam learning rate of the log radii (1e-3 before session 4: 0.3 dB lower, see lr_colors)."""
+    """Adam learning rate of the log radii (1e-3: 0.3 dB lower, see lr_colors)."""
     lr_opacity_logits: float = 5e-2
     """Adam learning rate of the opacity logits."""
     lr_colors: float = 5e-3
     """Adam learning rate of the colours (with lr_log_radii 2e-3: 36.24 / 32.68 dB on the mapping
     benchmark's training / held-out views, against 35.92 / 32.49 at 2.5e-3 and 1e-3; 1e-2 helped
-    the first frames but lost 0.8 dB over the 80-frame sequence in session 1)."""
+    the first frames but lost 0.8 dB over the 80-frame sequence)."""
     lr_features: float = 1e-2
     """Adam learning rate of the instance features."""
     subsample: int = 1
@@ -187,9 +181,21 @@ class MappingConfig:
         if self.final_max_views < 1:
             raise ConfigError(f"mapping.final_max_views must be >= 1, got {self.final_max_views}")
         for name in ("iterations", "iterations_first", "n_keyframes", "max_frames",
-                     "checkpoint_every", "final_iterations", "prefetch_frames"):  # fmt: skip
-            if getattr(self, name) < 0:
+                     "checkpoint_every", "final_iterations", "prefetch_frames", "visible_pixels",
+                     "w_color", "w_depth", "w_feature", "color_error_threshold",
+                     "detail_radius_ratio", "detail_color_error", "frustum_margin"):  # fmt: skip
+            if not getattr(self, name) >= 0 or not math.isfinite(getattr(self, name)):
                 raise ConfigError(f"mapping.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("lr_means", "lr_log_radii", "lr_opacity_logits", "lr_colors", "lr_features",
+                     "depth_error_factor", "radius_scale", "prune_max_radius"):  # fmt: skip
+            if not getattr(self, name) > 0 or not math.isfinite(getattr(self, name)):
+                raise ConfigError(f"mapping.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("sim_threshold", "extend_overlap", "extend_sim", "silhouette_threshold",
+                     "l1_weight"):  # fmt: skip
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"mapping.{name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0.0 <= self.prune_opacity < 1.0:
+            raise ConfigError(f"mapping.prune_opacity must be in [0, 1), got {self.prune_opacity}")
 
     def learning_rates(self) -> dict[str, float]:
         return {"means": self.lr_means, "log_radii": self.lr_log_radii,
@@ -208,7 +214,11 @@ def is_held_out(index: int, holdout_every: int) -> bool:
 
 @dataclass
 class MapState:
-    """Everything the mapper carries from frame to frame (and what a checkpoint saves)."""
+    """The map a run builds: everything carried from frame to frame.
+
+    One object, owned by the run loop (gsg_core.run); the mapper maps frames into it and the
+    change detector deletes from it, each through its own functions. A checkpoint saves the
+    first five fields."""
 
     gaussians: Gaussians = field(default_factory=Gaussians.empty)
     objects: ObjectTable = field(default_factory=ObjectTable)
@@ -216,6 +226,13 @@ class MapState:
     frames_seen: int = 0
     """Frames of the source consumed (mapped or held out)."""
     frames_mapped: int = 0
+    frozen_rows: int = 0
+    """The first this many Gaussians (a loaded map, in ``gsg update``) take no part in
+    optimisation or pruning, so objects an update does not touch keep their Gaussians exactly.
+    Deletions before them lower it."""
+    final_views: list[Keyframe] = field(default_factory=list)
+    """Every mapped frame of this run, for the final pass (``mapping.final_views: all``); not
+    saved."""
 
 
 @dataclass
@@ -416,12 +433,6 @@ class Mapper:
         self.cfg = cfg
         self.renderer = renderer
         self.state = state or MapState()
-        # Added for dynamic updates (gsg_core.dynamic.updater, issue 7): the first ``n_frozen`` Gaussians
-        # (the loaded map) take no part in optimisation or pruning, so objects the update does not
-        # touch keep their Gaussians exactly. The updater keeps it in step with its deletions.
-        self.n_frozen = 0
-        # every mapped frame of this run, for the final pass (final_views: all); not saved
-        self.final_views: list[Keyframe] = []
 
     def map_frame(self, frame: Frame, detections: list[Detection], pose: np.ndarray) -> FrameReport:
         """Map one frame observed from ``pose`` ([4,4] camera-to-world) with its detections."""
@@ -482,7 +493,7 @@ class Mapper:
         views += [View.from_keyframe(k) for k in chosen]
         rep.keyframes_used = [k.index for k in chosen]
         sel = frustum_subset(st.gaussians.means, views, cfg.frustum_margin)
-        sel[: self.n_frozen] = False  # dynamic updates: the loaded map stays fixed
+        sel[: st.frozen_rows] = False  # an update's loaded map stays fixed
         idx = sel.nonzero()[:, 0]
         rep.n_optimised = len(idx)
         iters = cfg.iterations_first if first else cfg.iterations
@@ -492,7 +503,7 @@ class Mapper:
             self._write_back(idx, sub)
         # 6. pruning
         keep = prune_mask(st.gaussians, cfg.prune_opacity, cfg.prune_max_radius)
-        keep[: self.n_frozen] = True  # dynamic updates: the loaded map is never pruned
+        keep[: st.frozen_rows] = True  # an update's loaded map is never pruned
         rep.n_pruned = int((~keep).sum())
         if rep.n_pruned:
             st.gaussians = st.gaussians.select(keep)
@@ -505,9 +516,9 @@ class Mapper:
             if is_keyframe:
                 st.keyframes.append(view)
             if for_final:
-                self.final_views.append(view)
-                if len(self.final_views) > cfg.final_max_views:
-                    self.final_views = self.final_views[::2]
+                st.final_views.append(view)
+                if len(st.final_views) > cfg.final_max_views:
+                    st.final_views = st.final_views[::2]
         st.frames_mapped += 1
         rep.n_gaussians = len(st.gaussians)
         rep.seconds = time.perf_counter() - t0
@@ -515,26 +526,26 @@ class Mapper:
 
     def refine(self, iterations: int | None = None) -> LossTerms | None:
         """Final refinement: ``iterations`` (default ``final_iterations``) Adam steps on every
-        Gaussian (but the first ``n_frozen``) cycling the refinement views (this run's mapped
+        Gaussian (but the first ``state.frozen_rows``) cycling the refinement views (this run's mapped
         frames with ``final_views: all`` plus the keyframes they do not include, or only the
         keyframes), then pruning. Returns the last step's loss terms (None when nothing ran)."""
         cfg, st = self.cfg, self.state
         n = cfg.final_iterations if iterations is None else iterations
-        records = list(self.final_views)
+        records = list(st.final_views)
         have = {k.index for k in records}
         records += [k for k in st.keyframes if k.index not in have]
         records.sort(key=lambda k: k.index)
-        if n <= 0 or not records or len(st.gaussians) <= self.n_frozen:
+        if n <= 0 or not records or len(st.gaussians) <= st.frozen_rows:
             return None
         views = [View.from_keyframe(k) for k in records]
-        idx = torch.arange(self.n_frozen, len(st.gaussians))
+        idx = torch.arange(st.frozen_rows, len(st.gaussians))
         sub, terms = optimise(st.gaussians.select(idx), views, self.renderer, cfg, n,
                               cycle_all=True)  # fmt: skip
         if terms is None:
             return None
         self._write_back(idx, sub)
         keep = prune_mask(st.gaussians, cfg.prune_opacity, cfg.prune_max_radius)
-        keep[: self.n_frozen] = True
+        keep[: st.frozen_rows] = True
         if not bool(keep.all()):
             st.gaussians = st.gaussians.select(keep)
         return terms
@@ -571,242 +582,3 @@ class Mapper:
             t[idx] = getattr(sub, n)
             vals[n] = t
         self.state.gaussians = Gaussians(**vals, object_ids=g.object_ids)
-
-
-# ---------------------------------------------------------------------------------------------
-# a whole run
-
-
-@dataclass
-class RunResult:
-    """Summary of ``run_mapping``."""
-
-    map_dir: Path
-    frames_seen: int
-    frames_mapped: int
-    frames_held_out: int
-    n_gaussians: int
-    n_objects: int
-    objects_by_label: dict[str, int]
-    seconds_per_frame: float
-    """Mean wall time of mapping a frame (perception, tracking and mapping; not the source)."""
-    seconds_total: float
-    peak_rss_mb: float
-    graph_built: bool
-    graph_note: str = ""
-    gaussian_counts: list[int] = field(default_factory=list)
-    """Map size after each mapped frame of this run."""
-    resumed_from: int = 0
-    """frames_seen of the map this run resumed from (0 for a fresh run)."""
-    refine_seconds: float = 0.0
-    """Wall time of the final refinement pass (``final_iterations``), not in seconds_per_frame."""
-    change_events: dict[str, int] | None = None
-    """Events of ``update.detect_changes`` by type (None when it is off)."""
-
-
-def peak_rss_mb() -> float:
-    """Peak resident set size of this process, MiB (Linux reports KiB)."""
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def build_graph_dict(state: MapState, llm: Any, graph_cfg: Any) -> tuple[dict | None, str]:
-    """Classify the objects with the LLM plugin and build the scene graph (gsg_core.graph.scene_graph);
-    (None, why) when that module is not available."""
-    try:
-        from gsg_core.graph.classify import classify_objects
-        from gsg_core.graph.scene_graph import build_scene_graph, graph_to_dict
-    except ImportError as exc:
-        return None, f"scene graph not built: {exc}"
-    if llm is not None and len(state.objects):
-        classify_objects(state.objects, llm)
-    g = build_scene_graph(state.objects, state.gaussians, graph_cfg)
-    return graph_to_dict(g), ""
-
-
-class WithinRunChanges:
-    """Change detection inside ``gsg run`` (``update.detect_changes``): the room changes while
-    the camera looks elsewhere, within one long sequence.
-
-    Before each frame is mapped, the objects of the map are judged against it and confirmed
-    changes deleted (gsg_core.dynamic.changes.ChangeDetector, as in ``gsg update``; the keyframes and
-    the final-pass views are cleared so old views do not resurrect them). An object started in
-    a frame where the map already rendered a surface over at least ``appeared_over_map`` of its
-    mask counts as appeared (it stands where the map saw something else); objects started on
-    unmapped space are just first seen. Disappearances and appearances of the same thing are
-    merged into 'moved' events, written to ``MAP/changes.jsonl`` in the map's atomic save."""
-
-    def __init__(self, config: Any, renderer: Any) -> None:
-        self.cfg = config.update
-        self.detector = ChangeDetector(self.cfg, renderer, config.graph)
-        self.gone: list[Any] = []
-        self.born: dict[int, tuple[int, float]] = {}
-
-    def before_frame(self, frame: Frame, pose: np.ndarray, mapper: Mapper) -> None:
-        from gsg_core.mapping.tracking import frame_tensors
-
-        if len(mapper.state.gaussians) == 0:
-            return
-        rgb, depth = frame_tensors(frame)
-        self.gone += self.detector.step_mapper(frame, pose, rgb, depth, mapper).deleted
-
-    def after_frame(self, frame: Frame, rep: FrameReport) -> None:
-        for oid, frac in rep.new_over_map.items():
-            if frac >= self.cfg.appeared_over_map:
-                self.born.setdefault(oid, (frame.index, frame.timestamp))
-
-    def events(self, state: MapState) -> list[Any]:
-        new = collect_appearances(state.gaussians, state.objects, self.born, self.cfg)
-        return finalize_events(self.gone, new, state, self.cfg)[0]
-
-
-def run_mapping(
-    config: Any,
-    out: str | Path,
-    *,
-    components: Any = None,
-    resume: str | Path | None = None,
-    progress: Any = None,
-) -> RunResult:
-    """Map the configured source into ``out`` (map format v1), saving every
-    ``mapping.checkpoint_every`` frames and at the end.
-
-    config: a gsg_core.config.RunConfig; components: gsg_core.pipeline.Components (built from the
-    config when None); resume: a saved map to continue from (its frames_seen frames are skipped);
-    progress: a wrapper ``progress(iterable, total=, desc=)`` for a progress bar.
-    """
-    from gsg_core.io.store import config_to_dict, load_map, save_map
-    from gsg_core.pipeline import build
-    from gsg_core.registry import default_registry
-
-    t_start = time.perf_counter()
-    out = Path(out)
-    cfg: MappingConfig = config.mapping
-    comps = components or build(config)
-    state = MapState()
-    if resume is not None:
-        saved = load_map(resume, keyframes=True)
-        state = MapState(saved.gaussians, saved.objects, saved.keyframes,
-                         saved.manifest.frames_seen,
-                         int(saved.manifest.stats.get("frames_mapped", 0)))  # fmt: skip
-        log.info("resuming from %s: %d frames seen, %d Gaussians, %d objects", resume,
-                 state.frames_seen, len(state.gaussians), len(state.objects))  # fmt: skip
-    resumed_from = state.frames_seen
-    resumed_mapped = state.frames_mapped
-    mapper = Mapper(cfg, comps.renderer, state)
-    from gsg_core.mapping.tracking import Tracker
-
-    tracker = Tracker(comps.renderer, config.tracking)
-    plain_cfg = config_to_dict(config)
-    hook = default_registry().hook()
-    seconds: list[float] = []
-    counts: list[int] = []
-    held_out = sum(is_held_out(i, cfg.holdout_every) for i in range(state.frames_seen))
-    total = source_length(comps.source)
-    if cfg.max_frames and (total is None or total > cfg.max_frames):
-        total = cfg.max_frames
-    prev_stats = saved.manifest.stats if resume is not None else {}
-
-    def stats() -> dict[str, Any]:
-        all_secs = prev_stats.get("seconds_sum", 0.0) + sum(seconds)
-        n = state.frames_mapped
-        return {"frames_mapped": n, "frames_held_out": held_out, "seconds_sum": all_secs,
-                "seconds_per_frame": all_secs / n if n else None,
-                "n_keyframes": len(state.keyframes)}  # fmt: skip
-
-    def save(graph: dict | None, extra: dict[str, str] | None = None) -> None:
-        save_map(out, state.gaussians, state.objects, frames_seen=state.frames_seen, graph=graph,
-                 config=plain_cfg, keyframes=state.keyframes, stats=stats(),
-                 extra_files=extra)  # fmt: skip
-
-    changes = WithinRunChanges(config, comps.renderer) if config.update.detect_changes else None
-    reader = frames = prefetch(comps.source, cfg.prefetch_frames)
-    if progress is not None:
-        frames = progress(frames, total=total, desc="mapping")
-    for frame in frames:
-        if cfg.max_frames and state.frames_seen >= cfg.max_frames:
-            break
-        if frame.index < resumed_from:
-            continue  # already in the resumed map
-        state.frames_seen = frame.index + 1
-        if is_held_out(frame.index, cfg.holdout_every):
-            held_out += 1
-            continue
-        t0 = time.perf_counter()
-        pose = tracker.track(frame, state.gaussians)
-        if changes is not None:
-            changes.before_frame(frame, pose, mapper)
-        dets = comps.perception(frame)
-        rep = mapper.map_frame(frame, dets, pose)
-        if changes is not None:
-            changes.after_frame(frame, rep)
-        seconds.append(time.perf_counter() - t0)
-        counts.append(rep.n_gaussians)
-        log.debug("frame %d: %d dets (%d matched, %d new), +%d -%d = %d Gaussians, loss %.4f, "
-                  "%.2fs", rep.index, rep.n_detections, rep.n_matched, rep.n_new_objects,
-                  rep.n_added, rep.n_pruned, rep.n_gaussians, rep.loss, seconds[-1])  # fmt: skip
-        hook.gsg_frame_done(frame_index=frame.index, n_gaussians=rep.n_gaussians,
-                            n_objects=len(state.objects))  # fmt: skip
-        if cfg.checkpoint_every and state.frames_mapped % cfg.checkpoint_every == 0:
-            save(None)
-    reader.close()  # stops the read-ahead thread after a max_frames break
-    if state.frames_mapped == 0:
-        raise SourceError(f"the source ({config.source.type}) gave no frames to map")
-    t_refine = time.perf_counter()
-    if cfg.final_iterations and state.frames_mapped > resumed_mapped:
-        mapper.refine()
-    refine_seconds = time.perf_counter() - t_refine
-    log.info("final refinement: %d steps over %d views in %.1f s", cfg.final_iterations,
-             len(mapper.final_views) or len(state.keyframes), refine_seconds)  # fmt: skip
-    events = changes.events(state) if changes is not None else None  # (moves relabel objects)
-    graph, note = build_graph_dict(state, comps.llm, config.graph)
-    # with config.yaml, as gsg_core.config.write_resolved writes it; changes.jsonl in the same swap
-    save(graph, None if events is None else changes_files(events))
-    if events is not None:
-        announce_events(events)
-    by_label: dict[str, int] = {}
-    for o in state.objects:
-        by_label[o.label] = by_label.get(o.label, 0) + 1
-    mean_s = float(np.mean(seconds)) if seconds else math.nan
-    return RunResult(
-        map_dir=out, frames_seen=state.frames_seen, frames_mapped=state.frames_mapped,
-        frames_held_out=held_out, n_gaussians=len(state.gaussians), n_objects=len(state.objects),
-        objects_by_label=dict(sorted(by_label.items())), seconds_per_frame=mean_s,
-        seconds_total=time.perf_counter() - t_start, peak_rss_mb=peak_rss_mb(),
-        graph_built=graph is not None, graph_note=note, gaussian_counts=counts,
-        resumed_from=resumed_from, refine_seconds=refine_seconds,
-        change_events=None if events is None else
-        {t: sum(e.type == t for e in events) for t in ("disappeared", "appeared", "moved")},
-    )  # fmt: skip
-
-
-def resolve_run_config(
-    config_path: str | Path | None, overrides: list[str], resume: str | Path | None = None
-) -> Any:
-    """The RunConfig of a ``gsg run``: the file (or defaults) plus ``--set`` overrides; when
-    resuming without a file, the resumed map's own resolved config plus the overrides."""
-    from gsg_core.config import apply_overrides, load_run_config, resolve
-    from gsg_core.io.store import read_manifest
-    from gsg_core.registry import default_registry
-
-    if resume is None or config_path is not None:
-        return load_run_config(config_path, overrides)
-    data = dict(read_manifest(resume).config)
-    origin = f"{resume}/manifest.json"
-    if overrides:
-        data = apply_overrides(data, overrides)
-        origin += " + --set"
-    return resolve(data, default_registry(), origin)
-
-
-def summary_dict(res: RunResult) -> dict[str, Any]:
-    """The run summary as plain data (for ``--json`` and the manifest)."""
-    return {
-        "map": str(res.map_dir), "frames_seen": res.frames_seen,
-        "frames_mapped": res.frames_mapped, "frames_held_out": res.frames_held_out,
-        "n_gaussians": res.n_gaussians, "n_objects": res.n_objects,
-        "objects_by_label": res.objects_by_label, "seconds_per_frame": res.seconds_per_frame,
-        "seconds_total": res.seconds_total, "peak_rss_mb": res.peak_rss_mb,
-        "scene_graph": res.graph_built, "scene_graph_note": res.graph_note,
-        "resumed_from_frame": res.resumed_from, "refine_seconds": res.refine_seconds,
-        "change_events": res.change_events,
-    }  # fmt: skip
