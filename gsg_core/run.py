@@ -45,7 +45,7 @@ from gsg_core.config import RunConfig, config_to_dict, load_run_config
 from gsg_core.dynamic.changes import ChangeEvent, announce_events, changes_files
 from gsg_core.dynamic.session import ChangeSession
 from gsg_core.dynamic.unaffected import unaffected_report
-from gsg_core.errors import LLMError, SourceError
+from gsg_core.errors import ConfigError, LLMError, SourceError
 from gsg_core.geometry import ate_rmse
 from gsg_core.graph import scene_graph as sg
 from gsg_core.graph.classify import classify_objects
@@ -357,6 +357,7 @@ def mapping_setup(config: RunConfig, comps: Components, resume: str | Path | Non
         state = MapState(saved.gaussians, saved.objects, saved.keyframes,
                          saved.manifest.frames_seen,
                          int(saved.manifest.stats.get("frames_mapped", 0)))  # fmt: skip
+        check_resumable(config, comps, saved, resume)
         log.info("resuming from %s: %d frames seen, %d Gaussians, %d objects", resume,
                  state.frames_seen, len(state.gaussians), len(state.objects))  # fmt: skip
     changes = None
@@ -368,6 +369,28 @@ def mapping_setup(config: RunConfig, comps: Components, resume: str | Path | Non
         held_out=sum(is_held_out(i, mcfg.holdout_every) for i in range(state.frames_seen)),
         hold_out=True, checkpoints=True, final_pass=True, count_by_index=True, saved=saved,
     )  # fmt: skip
+
+
+RESUME_SOURCE_KEYS = ("type", "path", "preset", "seed", "visit")
+"""Source options that say which recording a map was made from: a resumed run must not change
+them."""
+
+
+def check_resumable(config: RunConfig, comps: Components, saved: SavedMap,
+                    resume: str | Path) -> None:  # fmt: skip
+    """Refuse to resume ``saved`` from another source, or from one shorter than what the map has
+    already seen (its frames would be skipped and nothing mapped)."""
+    was = saved.manifest.config.get("source") or {}
+    now = config_to_dict(config)["source"]
+    for key in RESUME_SOURCE_KEYS:
+        if key in was and key in now and was[key] != now[key]:
+            raise ConfigError(f"--resume {resume}: source.{key} is {now[key]!r}, but the map was "
+                              f"made from source.{key}={was[key]!r}")  # fmt: skip
+    total = source_length(comps.source)
+    seen = saved.manifest.frames_seen
+    if total is not None and total < seen:
+        raise ConfigError(f"--resume {resume}: the source has {total} frames, fewer than the "
+                          f"{seen} the map has already seen (is it the same recording?)")  # fmt: skip
 
 
 def resolve_run_config(

@@ -9,7 +9,7 @@ from gsg_core.cli.common import add_config_args, add_json_arg, emit_json
 HELP = "mapping targets on the built-in scene: PSNR, depth L1, mIoU/mAcc (feature loss on/off), s/frame, RSS"
 DESCRIPTION = """Map the synthetic preset (default medium, 320x240, true poses, ground_truth
 detector) twice, with and without the feature loss, evaluate both, and optionally time a longer run
-(--speed-frames, 300 in the issue). Maps are kept in --out (default: a temporary folder).
+(--speed-frames, e.g. 300). Maps are kept in --out (default: a temporary folder).
 
 Examples:
   gsg bench mapping --json
@@ -21,7 +21,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=80, help="frames of the quality runs (default 80)")
     p.add_argument("--holdout-every", type=int, default=8, help="hold out every k-th frame")
     p.add_argument("--speed-frames", type=int, default=0,
-                   help="also time a run of this many frames (the issue: 300; default 0 = skip)")  # fmt: skip
+                   help="also time a run of this many frames (e.g. 300; default 0 = skip)")  # fmt: skip
     p.add_argument("--train-every", type=int, default=2, help="evaluate every k-th training view")
     p.add_argument("--preset", default="medium", choices=("small", "medium", "large"))
     p.add_argument("--revisit-frames", type=int, default=10,
