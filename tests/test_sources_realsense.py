@@ -10,9 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gsg_plugins.sources._librealsense import load_pyrealsense2  # noqa: E402
+
 try:
-    import pyrealsense2 as rs
-except ImportError as exc:  # not installed, or installed without libusb-1.0 on this machine
+    rs = load_pyrealsense2()
+except ImportError as exc:  # not installed, or no libusb-1.0 (neither the system's nor the wheel's)
     pytest.skip(f"pyrealsense2 cannot be imported here: {exc}", allow_module_level=True)
 
 from gsg_core.errors import SourceError  # noqa: E402

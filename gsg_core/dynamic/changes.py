@@ -42,7 +42,7 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -65,6 +65,7 @@ from gsg_core.graph import scene_graph as sg
 from gsg_core.io.atomic import atomic_write_text
 from gsg_core.mapping.mapper import MapState
 from gsg_core.metrics import ssim
+from gsg_core.rendering import Renderer
 from gsg_core.types import Camera
 
 log = logging.getLogger(__name__)
@@ -806,7 +807,8 @@ class ChangeDetector:
     them with the asset would report objects as gone that the camera still sees.
     """
 
-    def __init__(self, cfg: UpdateConfig, renderer, graph_cfg=None, judge_ids=None) -> None:
+    def __init__(self, cfg: UpdateConfig, renderer: Renderer, graph_cfg: sg.GraphConfig | None = None,
+                 judge_ids: Callable[[int], bool] | None = None) -> None:  # fmt: skip
         self.cfg = cfg
         self.renderer = renderer
         self.graph_cfg = graph_cfg

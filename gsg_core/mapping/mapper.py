@@ -20,20 +20,16 @@ from __future__ import annotations
 
 import logging
 import math
-import resource
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
 from gsg_core.codebook import instance_feature
-from gsg_core.errors import ConfigError, SourceError
+from gsg_core.errors import ConfigError
 from gsg_core.gaussians import PARAM_NAMES, Gaussians, ObjectTable
-from gsg_core.interfaces import source_length
-from gsg_core.io.prefetch import prefetch
 from gsg_core.mapping.association import Association, associate
 from gsg_core.mapping.densify import (
     coarse_detail_mask,
@@ -46,6 +42,7 @@ from gsg_core.mapping.keyframes import Keyframe, select_keyframes
 from gsg_core.mapping.losses import LossTerms, mapping_loss
 from gsg_core.mapping.masks import MaskCleanConfig, clean_detections
 from gsg_core.mapping.optim import SelectiveAdam
+from gsg_core.rendering import Renderer
 from gsg_core.types import Camera, Detection, Frame
 
 log = logging.getLogger(__name__)
@@ -367,7 +364,7 @@ def frustum_subset(means: torch.Tensor, views: list[View], margin: float) -> tor
 def optimise(
     gaussians: Gaussians,
     views: list[View],
-    renderer: Any,
+    renderer: Renderer,
     cfg: MappingConfig,
     iterations: int,
     *,
@@ -429,7 +426,7 @@ def prune_mask(gaussians: Gaussians, min_opacity: float, max_radius: float) -> t
 class Mapper:
     """Holds the map state and maps one frame at a time (``map_frame``)."""
 
-    def __init__(self, cfg: MappingConfig, renderer: Any, state: MapState | None = None) -> None:
+    def __init__(self, cfg: MappingConfig, renderer: Renderer, state: MapState | None = None) -> None:
         self.cfg = cfg
         self.renderer = renderer
         self.state = state or MapState()

@@ -5,7 +5,9 @@ scale comes from the device's depth sensor and the intrinsics from the colour st
 Frames carry no pose: the tracker estimates it. Playback of a RealSense recording (.bag, or .db3
 for librealsense >= 2.57) goes through the same code via ``rs.config.enable_device_from_file``.
 
-pyrealsense2 needs libusb on Linux (``apt-get install libusb-1.0-0``), even for playback.
+pyrealsense2 needs libusb on Linux, even for playback: the system's (``apt-get install
+libusb-1.0-0``) or, where there is none, the copy of the ``libusb-package`` wheel (the
+``realsense`` extra installs it; gsg_plugins.sources._librealsense loads it).
 """
 
 from __future__ import annotations
@@ -27,10 +29,11 @@ from gsg_core.io.frames import (
     SkipLog,
     check_sizes,
     finish_frame,
-    output_size,
+    output_camera,
 )
 from gsg_core.registry import Availability, PluginSpec, requires_modules
 from gsg_core.types import Camera, Frame
+from gsg_plugins.sources._librealsense import load_pyrealsense2
 
 log = logging.getLogger(__name__)
 
@@ -70,16 +73,26 @@ class RealSenseBagConfig(RealSenseConfig):
 
 
 def available_live() -> Availability:
-    """pyrealsense2 imports, and at least one device enumerates."""
+    """pyrealsense2 loads and at least one device enumerates, asked in a child process so that
+    listing the plugins does not load librealsense into this one."""
+    import subprocess
+    import sys
+
     base = requires_modules("pyrealsense2", extra="realsense")()
     if not base.ok:
         return base
-    import pyrealsense2 as rs
-
+    query = ("from gsg_plugins.sources._librealsense import load_pyrealsense2 as load; "
+             "print(len(load().context().query_devices()))")
     try:
-        n = len(rs.context().query_devices())
-    except RuntimeError as exc:
-        return Availability(False, f"cannot query RealSense devices: {exc}")
+        proc = subprocess.run(
+            [sys.executable, "-c", query], capture_output=True, text=True, timeout=60
+        )
+    except subprocess.TimeoutExpired:
+        return Availability(False, "cannot query RealSense devices: no answer within 60 s")
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or [f"exit status {proc.returncode}"])[-1]
+        return Availability(False, f"cannot query RealSense devices: {last}")
+    n = int(proc.stdout.split()[-1])
     if n == 0:
         return Availability(False, "no device connected (pyrealsense2 found no RealSense camera)")
     return Availability(True)
@@ -87,7 +100,7 @@ def available_live() -> Availability:
 
 def camera_from_profile(profile: Any) -> tuple[Camera, list[float] | None]:
     """Camera and OpenCV distortion (or None) of an rs.video_stream_profile."""
-    import pyrealsense2 as rs
+    rs = load_pyrealsense2()
 
     intr = profile.as_video_stream_profile().get_intrinsics()
     cam = Camera(
@@ -107,7 +120,7 @@ def camera_from_profile(profile: Any) -> tuple[Camera, list[float] | None]:
 def raw_from_frameset(frameset: Any, depth_scale: float, name: str) -> RawFrame | None:
     """Colour [H,W,3] uint8 RGB and depth [H,W] float32 metres of an aligned rs.composite_frame;
     None when the frameset lacks one of the two."""
-    import pyrealsense2 as rs
+    rs = load_pyrealsense2()
 
     color, depth = frameset.get_color_frame(), frameset.get_depth_frame()
     if not color or not depth:
@@ -141,7 +154,7 @@ class RealSenseSource:
         ended: Callable[[], bool] = lambda: False,
         stop: Callable[[], None] = lambda: None,
     ) -> None:
-        import pyrealsense2 as rs
+        rs = load_pyrealsense2()
 
         self.cfg = self.opts = cfg
         self.frames = frames
@@ -175,12 +188,7 @@ class RealSenseSource:
 
     @property
     def camera(self) -> Camera:
-        w, h = output_size(self.native.width, self.native.height, self.opts)
-        return (
-            self.native
-            if (w, h) == (self.native.width, self.native.height)
-            else self.native.resized(w, h)
-        )
+        return output_camera(self.native, self.opts)
 
     def _framesets(self) -> Iterator[Any]:
         slice_ms = min(100, self.cfg.timeout_ms)
@@ -237,7 +245,7 @@ class RealSenseSource:
 
 
 def _start_pipeline(cfg: RealSenseConfig, path: Path | None) -> RealSenseSource:
-    import pyrealsense2 as rs
+    rs = load_pyrealsense2()
 
     pipe = rs.pipeline()
     config = rs.config()
@@ -293,7 +301,7 @@ def open_live(cfg: RealSenseConfig) -> RealSenseSource:
 def _start_sensors(cfg: RealSenseBagConfig, path: Path) -> RealSenseSource:
     """Playback device from ``rs.context().load_device`` with real time off, its colour and depth
     sensors started into an ``rs.syncer``."""
-    import pyrealsense2 as rs
+    rs = load_pyrealsense2()
 
     if not path.is_file():
         raise SourceError(f"realsense_bag: recording not found: {path}")
