@@ -2,16 +2,25 @@
 
 from __future__ import annotations
 
+import email.utils
 import json
 import logging
+import re
+import shutil
+import socket
+import ssl
+import struct
+import subprocess
 import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import pytest
 
-from gsg_core.errors import LLMError
+from gsg_core.config import config_to_dict, load_run_config
+from gsg_core.errors import ConfigError, LLMError
 from gsg_core.interfaces import ObjectLabels, ObjectSummary
+from gsg_plugins.llm import openai_compat
 from gsg_plugins.llm.openai_compat import OpenAICompatLLM, OpenAIConfig
 
 SECRET = "sk-test-DO-NOT-LEAK-4242"
@@ -25,14 +34,23 @@ GOOD = {"objects": [{"idx": 1, "name": "table", "category": "Asset"},
                     {"idx": 5, "name": "picture", "category": "Standalone"}]}  # fmt: skip
 
 
+ENDLESS_LIMIT = 64 << 20  # an "endless" reply stops here, so a client that reads on ends too
+
+
 class ScriptedServer:
-    """Replies in order: ("ok", content) | ("status", code) | ("slow", seconds, content) |
-    ("raw", bytes). Past the end of the script it answers 400, which the client does not retry."""
+    """Replies in order: ("ok", content) | ("status", code[, headers[, body]]) |
+    ("slow", seconds, content) | ("raw", bytes) | ("short", content): Content-Length 100 bytes
+    longer than the body | ("close",): no reply | ("reset",): TCP reset | ("garbage",): not HTTP |
+    ("drip_head",) / ("drip_body",): one byte per second in the status line / in the body |
+    ("endless", code): a body without end (up to ENDLESS_LIMIT; ``sent`` counts its bytes).
+    Past the end of the script it answers 400, which the client does not retry."""
 
     def __init__(self, script):
         self.script = list(script)
         self.requests: list[dict] = []
         self.headers: list[dict] = []
+        self.sent = 0
+        self.done = threading.Event()  # set once a reply has been written or given up
         outer = self
 
         class Handler(BaseHTTPRequestHandler):
@@ -45,24 +63,65 @@ class ScriptedServer:
                 outer.headers.append(dict(self.headers))
                 step = outer.script.pop(0) if outer.script else ("status", 400)
                 try:
-                    if step[0] == "status":
-                        self._send(step[1], b'{"error": "scripted"}')
-                    elif step[0] == "raw":
-                        self._send(200, step[1])
-                    else:
-                        if step[0] == "slow":
-                            time.sleep(step[1])
-                        content = step[-1] if isinstance(step[-1], str) else json.dumps(step[-1])
-                        env = {"choices": [{"message": {"role": "assistant", "content": content}}]}
-                        self._send(200, json.dumps(env).encode())
+                    self._reply(step)
                 except (BrokenPipeError, ConnectionResetError):
-                    pass  # the client gave up (timeout test)
+                    pass  # the client gave up
+                finally:
+                    outer.done.set()
 
-            def _send(self, code, data):
+            def _reply(self, step):
+                kind = step[0]
+                if kind == "status":
+                    extra = step[2] if len(step) > 2 else {}
+                    data = step[3].encode() if len(step) > 3 else b'{"error": "scripted"}'
+                    self._send(step[1], data, extra)
+                elif kind == "raw":
+                    self._send(200, step[1])
+                elif kind == "close":
+                    self.close_connection = True
+                elif kind == "reset":
+                    self.connection.setsockopt(
+                        socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0)
+                    )
+                    self.connection.close()
+                elif kind == "garbage":
+                    self.wfile.write(b"hello, this is not HTTP\r\n\r\n")
+                elif kind == "drip_head":
+                    for byte in b"HTTP/1.0 200 OK\r\nContent-Length: 2\r\n\r\n{}":
+                        self.wfile.write(bytes([byte]))
+                        time.sleep(1.0)
+                elif kind == "drip_body":
+                    self._head(200, {"Content-Length": "60"})
+                    for _ in range(60):
+                        self.wfile.write(b" ")
+                        time.sleep(1.0)
+                elif kind == "endless":
+                    self._head(step[1], {})
+                    block = b"x" * 65536
+                    while outer.sent < ENDLESS_LIMIT:
+                        self.wfile.write(block)
+                        outer.sent += len(block)
+                else:
+                    if kind == "slow":
+                        time.sleep(step[1])
+                    content = step[-1] if isinstance(step[-1], str) else json.dumps(step[-1])
+                    env = {"choices": [{"message": {"role": "assistant", "content": content}}]}
+                    data = json.dumps(env).encode()
+                    if kind == "short":
+                        self._head(200, {"Content-Length": str(len(data) + 100)})
+                        self.wfile.write(data)
+                    else:
+                        self._send(200, data)
+
+            def _head(self, code, extra):
                 self.send_response(code)
                 self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
+                for k, v in extra.items():
+                    self.send_header(k, v)
                 self.end_headers()
+
+            def _send(self, code, data, extra=None):
+                self._head(code, {"Content-Length": str(len(data)), **(extra or {})})
                 self.wfile.write(data)
 
         self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
@@ -178,10 +237,11 @@ def test_client_errors_are_not_retried_and_never_show_the_key(serve):
     assert len(s.requests) == 1 and SECRET not in str(err.value)
 
 
-def test_not_a_chat_completion(serve):
-    _, llm = serve([("raw", b"<html>proxy error</html>")])
-    with pytest.raises(LLMError, match="not a chat completion"):
+def test_not_a_chat_completion_is_retried_like_a_transport_failure(serve):
+    s, llm = serve([("raw", b"<html>proxy error</html>")] * 3)
+    with pytest.raises(LLMError, match="after 3 attempts: the server's reply is not a chat"):
         llm.classify(OBJECTS)
+    assert len(s.requests) == 3
 
 
 def test_connection_refused_is_bounded(serve):
@@ -224,3 +284,176 @@ def test_choose_objects_and_parse_query(serve):
     p = llm.parse_query("a red mug")
     assert (p.target, p.anchor, p.relation) == ("red mug", None, None)
     assert len(s.requests) == 5
+
+
+# ---------------------------------------------------------------------------------------------
+# bounded requests: one deadline for the whole request, a cap on the body
+
+
+@pytest.mark.parametrize("step", [("drip_head",), ("drip_body",)])
+def test_a_reply_dripping_one_byte_per_second_fails_within_the_timeout(serve, step):
+    s, llm = serve([step], timeout=2.0, max_retries=0)
+    t0 = time.perf_counter()
+    with pytest.raises(LLMError, match=r"after 1 attempts: no complete reply within 2.0 s"):
+        llm.classify(OBJECTS)
+    assert time.perf_counter() - t0 < 2.0 + 1.0
+
+
+def test_an_endless_body_stops_at_max_response_bytes(serve):
+    s, llm = serve([("endless", 200)], max_retries=0, max_response_bytes=1 << 20)
+    t0 = time.perf_counter()
+    with pytest.raises(LLMError, match=r"longer than llm.max_response_bytes \(1048576 bytes\)"):
+        llm.classify(OBJECTS)
+    assert time.perf_counter() - t0 < 5.0
+    assert s.done.wait(10.0)  # the server's writes failed: the client stopped reading
+    assert s.sent < ENDLESS_LIMIT // 2
+
+
+def test_an_endless_error_body_is_not_read_to_its_end(serve):
+    s, llm = serve([("endless", 503)], max_retries=0)
+    with pytest.raises(LLMError, match=r"after 1 attempts: HTTP 503 Service Unavailable: x{300}$"):
+        llm.classify(OBJECTS)
+    assert s.done.wait(10.0) and s.sent < ENDLESS_LIMIT // 2
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl to make a certificate")
+def test_https_replies_are_bounded_too(serve, tmp_path, monkeypatch):
+    cert, key = tmp_path / "cert.pem", tmp_path / "key.pem"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1",
+                    "-keyout", str(key), "-out", str(cert), "-subj", "/CN=127.0.0.1",
+                    "-addext", "subjectAltName=IP:127.0.0.1"], check=True, capture_output=True)  # fmt: skip
+    monkeypatch.setenv("SSL_CERT_FILE", str(cert))  # the client trusts this certificate
+    ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    ctx.load_cert_chain(cert, key)
+    for script, timeout in ([("ok", GOOD)], 2.0), ([("drip_body",)], 1.0):
+        s, _ = serve(script)
+        s.httpd.socket = ctx.wrap_socket(s.httpd.socket, server_side=True)
+        url = s.url.replace("http://", "https://")
+        llm = OpenAICompatLLM(OpenAIConfig(base_url=url, timeout=timeout, max_retries=0))
+        t0 = time.perf_counter()
+        if script[0][0] == "ok":
+            assert len(llm.classify(OBJECTS)) == 3
+        else:
+            with pytest.raises(LLMError, match="no complete reply within 1.0 s"):
+                llm.classify(OBJECTS)
+        assert time.perf_counter() - t0 < timeout + 1.0
+
+
+def test_max_response_bytes_is_the_exact_limit(serve):
+    size = len(json.dumps({"choices": [{"message": {"role": "assistant",
+                                                    "content": json.dumps(GOOD)}}]}))  # fmt: skip
+    _, llm = serve([("ok", GOOD)], max_response_bytes=size)
+    assert len(llm.classify(OBJECTS)) == 3
+    s, llm = serve([("ok", GOOD)], max_response_bytes=size - 1, max_retries=0)
+    with pytest.raises(LLMError, match="longer than llm.max_response_bytes"):
+        llm.classify(OBJECTS)
+    assert len(s.requests) == 1
+
+
+# ---------------------------------------------------------------------------------------------
+# every transport failure: retried, then the fallback, then LLMError naming endpoint and cause
+
+TRANSPORT_FAILURES = [
+    (("short", GOOD), r"the reply ended early \(\d+ of \d+ bytes\)"),
+    (("close",), "the server closed the connection without a reply"),
+    (("reset",), "connection failed: .*reset"),
+    (("garbage",), r"not an HTTP reply \(BadStatusLine: hello, this is not HTTP\)$"),
+    (("raw", b'{"choices": [{"message": {"content": '), "the server's reply is not a chat"),
+    (("raw", b'{"choices": [{"message": {"content": null}}]}'), "the reply's message content is"),
+    (("slow", 1.0, GOOD), r"no complete reply within 0.3 s"),
+]
+
+
+@pytest.mark.parametrize("step, cause", TRANSPORT_FAILURES, ids=lambda v: str(v)[:20])
+def test_transport_failures_are_retried(serve, step, cause):
+    s, llm = serve([step, ("ok", GOOD)], timeout=0.3)
+    assert len(llm.classify(OBJECTS)) == 3 and len(s.requests) == 2
+    s, llm = serve([step] * 3, timeout=0.3)
+    with pytest.raises(LLMError) as err:
+        llm.classify(OBJECTS)
+    msg = str(err.value)
+    prefix = f"{s.url}/chat/completions: no usable reply after 3 attempts: "
+    assert msg.startswith(prefix) and re.match(cause, msg[len(prefix) :]), msg
+    assert SECRET not in msg and len(s.requests) == 3
+
+
+@pytest.mark.parametrize("step, cause", TRANSPORT_FAILURES[:5], ids=lambda v: str(v)[:20])
+def test_transport_failures_end_in_the_fallback(serve, caplog, step, cause):
+    s, llm = serve([step] * 3, fallback="rules")
+    with caplog.at_level(logging.WARNING):
+        out = llm.classify([ObjectLabels(1, ("coffee table",)), ObjectLabels(2, ("vase",))])
+    assert [c.category for c in out] == ["Asset", "Ordinary"]  # the rules' answers
+    assert len(s.requests) == 3 and "answering classify with llm plugin 'rules'" in caplog.text
+
+
+# ---------------------------------------------------------------------------------------------
+# Retry-After
+
+
+def test_retry_after_is_honoured_for_429_and_503_and_capped(serve, monkeypatch):
+    waits: list[float] = []
+    monkeypatch.setattr(openai_compat, "_sleep", waits.append)
+    in_30_s = email.utils.formatdate(time.time() + 30, usegmt=True)
+    s, llm = serve([("status", 429, {"Retry-After": "7"}),
+                    ("status", 503, {"Retry-After": in_30_s}),
+                    ("status", 503, {"Retry-After": "86400"}),
+                    ("status", 500, {"Retry-After": "7"}),  # not 429/503: backoff only
+                    ("status", 429, {"Retry-After": "soon"}),  # unreadable: backoff only
+                    ("ok", GOOD)], max_retries=5, backoff=0.5, max_retry_after=60)  # fmt: skip
+    assert len(llm.classify(OBJECTS)) == 3 and len(s.requests) == 6
+    assert waits[0] == 7.0 and 28.0 <= waits[1] <= 30.0 and waits[2] == 60.0
+    assert waits[3:] == [4.0, 8.0]  # 0.5 s doubled per retry
+    waits.clear()
+    s, llm = serve([("status", 429, {"Retry-After": "0"}), ("ok", GOOD)], backoff=0.5,
+                   max_retry_after=0)  # fmt: skip
+    llm.classify(OBJECTS)
+    assert waits == [0.5]  # the backoff is the least wait
+
+
+# ---------------------------------------------------------------------------------------------
+# secrets in the config and in messages
+
+
+@pytest.mark.parametrize(
+    "value",
+    ["sk-proj-Zq81xQ1rLw0aPj3kT6mV",  # a key with dashes
+     "gsk_8Hq2ZkP0aLmN4rT6vW9xY1bC3dE5fG7hJ",  # a key that uses only letters, digits and '_'
+     "9f86d081884c7d659a2feaa0c55ad015a3bf4f1b2b0b822cd15d6c15b0f00a08",  # 64 hex digits
+     "export OPENAI_API_KEY"],
+)  # fmt: skip
+def test_a_key_in_api_key_env_is_refused_before_any_work_and_never_echoed(value):
+    with pytest.raises(ConfigError) as err:
+        load_run_config(None, ["llm.type=openai", f"llm.api_key_env={value}"])
+    msg = str(err.value)
+    assert msg.startswith("llm.api_key_env: expected the NAME of the environment variable")
+    assert value not in msg and value[:8] not in msg
+
+
+@pytest.mark.parametrize("name", ["OPENAI_API_KEY", "my_llm_key_2", "_K", ""])
+def test_variable_names_are_accepted_and_written_as_given(name):
+    cfg = load_run_config(None, ["llm.type=openai", f"llm.api_key_env='{name}'"])
+    assert config_to_dict(cfg)["llm"]["api_key_env"] == name
+
+
+@pytest.mark.parametrize("url", ["https://me:sk-url-SECRET-77@llm.example.com/v1",
+                                 "http://sk-url-SECRET-77@llm.example.com/v1",
+                                 "ftp://me:sk-url-SECRET-77@llm.example.com/v1",
+                                 "me:sk-url-SECRET-77@llm.example.com/v1"])  # fmt: skip
+def test_user_info_in_base_url_is_refused_and_never_echoed(url):
+    with pytest.raises(ConfigError, match=r"^llm\.base_url: ") as err:
+        load_run_config(None, ["llm.type=openai", f"llm.base_url={url}"])
+    msg = str(err.value)
+    assert "SECRET" not in msg and "me:" not in msg and "llm.example.com/v1" in msg
+
+
+def test_messages_and_logs_never_show_the_key_or_url_user_info(serve, caplog):
+    echo = f"upstream http://admin:hunter2@10.0.0.7:8000/v1 refused key {SECRET}"
+    s, llm = serve([("status", 502, {}, echo)] * 3 + [("status", 401, {}, echo)])
+    with caplog.at_level(logging.DEBUG), pytest.raises(LLMError) as err:
+        llm.classify(OBJECTS)
+    with pytest.raises(LLMError) as err401:
+        llm.classify(OBJECTS)
+    for text in (str(err.value), str(err401.value), caplog.text):
+        assert "hunter2" not in text and "admin" not in text and SECRET not in text
+        assert "upstream http://10.0.0.7:8000/v1 refused key ***" in text
+    assert s.headers[0]["Authorization"] == f"Bearer {SECRET}"  # still sent to the server

@@ -3,27 +3,40 @@
 Works with OpenAI, Ollama (``base_url: http://127.0.0.1:11434/v1``), vLLM and the llama.cpp
 server; only the standard library is used (urllib). The API key is read from the environment
 variable named by ``api_key_env`` and sent as a Bearer header; it is never logged or written into
-an error message or an output.
+an error message or an output, and neither is the user info of a URL.
 
-Each request is retried on 5xx / 429 / timeouts / refused connections, ``max_retries`` times with
-exponential backoff. Each reply is validated (valid JSON; every object answered once; a known
-category; chosen ids from the list); an invalid reply gets exactly one follow-up message stating
-the error, and if the second reply is invalid too the plugin raises LLMError, or, when
-``fallback`` names another LLM plugin (e.g. "rules"), answers with that one (logged as a warning).
-Prompts are the template files in ``prompts/`` (``string.Template``; override with ``prompts_dir``).
+One request is bounded in time and size: ``timeout`` covers connecting, sending, the reply headers
+and the whole body, and a body longer than ``max_response_bytes`` is cut off. Every transport
+failure (HTTP 5xx / 429, timeout, refused or reset connection, a reply that ends early or is not
+HTTP, too long, or not a chat completion) is retried ``max_retries`` times with exponential
+backoff, waiting at least what a 429 / 503 reply's Retry-After asks (at most ``max_retry_after``);
+other 4xx replies fail at once. Each reply is validated (valid JSON; every object answered once; a
+known category; chosen ids from the list); an invalid reply gets exactly one follow-up message
+stating the error. When a request still fails, the plugin raises LLMError naming the endpoint and
+the cause, or, when ``fallback`` names another LLM plugin (e.g. "rules"), answers with that one
+(logged as a warning). Prompts are the template files in ``prompts/`` (``string.Template``;
+override with ``prompts_dir``).
 """
 
 from __future__ import annotations
 
+import email.utils
+import functools
+import http.client
+import io
 import json
 import logging
 import os
+import re
+import socket
 import string
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
@@ -43,25 +56,45 @@ log = logging.getLogger(__name__)
 PROMPTS = Path(__file__).resolve().parent / "prompts"
 T = TypeVar("T")
 
+_sleep = time.sleep
+"""The wait between two attempts (a module attribute so that tests can replace it)."""
+
+VARIABLE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+USERINFO = re.compile(r"(?<=://)[^/?#\s]*@")
+"""The ``user:password@`` part of a URL inside any text."""
+
 
 @dataclass
 class OpenAIConfig:
     """Options of the OpenAI-compatible chat-completions client."""
 
     base_url: str = "https://api.openai.com/v1"
-    """Server base URL; the client POSTs to ``{base_url}/chat/completions``."""
+    """Server base URL; the client POSTs to ``{base_url}/chat/completions``. User info
+    (``https://user:key@host``) is refused, because the resolved config is written next to every
+    output: put the key in the variable named by ``api_key_env``."""
     model: str = "gpt-4o"
     """Model name as the server knows it (e.g. 'llama3.1:8b' for Ollama)."""
     api_key_env: str = "OPENAI_API_KEY"
-    """Name of the environment variable holding the API key (unset or empty: no auth header)."""
+    """Name of the environment variable holding the API key (unset or empty: no auth header).
+    Must be a variable name (letters, digits, '_', not starting with a digit); a value shaped like
+    a key is refused."""
     timeout: float = 60.0
-    """Seconds to wait for one HTTP reply."""
+    """Seconds for one whole HTTP request: connect, send, reply headers and body. A reply not
+    complete by then counts as a timeout (retried)."""
+    max_response_bytes: int = 4 * 1024 * 1024
+    """Longest reply body read, bytes (4 MiB); a longer one counts as a failed attempt (retried),
+    so an endless or huge reply cannot fill memory."""
     max_retries: int = 3
-    """Extra attempts after a 5xx, 429, timeout or connection error."""
+    """Extra attempts after a transport failure (5xx, 429, timeout, connection error, truncated,
+    oversized or malformed reply)."""
     backoff: float = 1.0
     """Seconds before the first retry; doubled for each further retry."""
     backoff_max: float = 30.0
-    """Longest wait between two retries, seconds."""
+    """Longest backoff between two retries, seconds."""
+    max_retry_after: float = 60.0
+    """Longest wait, seconds, that the Retry-After header of a 429 / 503 reply can ask for (seconds
+    or an HTTP date); the wait before the retry is the longer of the backoff and this capped
+    Retry-After. 0 = ignore Retry-After."""
     response_format: Literal["json_object", "json_schema", "none"] = "json_object"
     """Ask the server for JSON output: 'json_object', a strict 'json_schema', or nothing (for
     servers that reject the field)."""
@@ -79,10 +112,238 @@ class OpenAIConfig:
     built-in templates."""
 
     def __post_init__(self) -> None:
+        head, sep, rest = strip_userinfo(self.base_url).partition("/")
+        shown = head.rpartition("@")[2] + sep + rest  # user info of a URL without a scheme, too
         if not self.base_url.startswith(("http://", "https://")):
-            raise ConfigError(f"llm.base_url: expected an http(s) URL, got {self.base_url!r}")
-        if self.timeout <= 0 or self.max_retries < 0 or self.batch_size < 1:
-            raise ConfigError("llm: timeout must be > 0, max_retries >= 0, batch_size >= 1")
+            raise ConfigError(f"llm.base_url: expected an http(s) URL, got {shown!r}")
+        if "@" in urllib.parse.urlsplit(self.base_url).netloc:
+            raise ConfigError(
+                f"llm.base_url: user info ('user:password@') is not allowed in {shown!r}: the "
+                "resolved config is written next to every output; put the API key in the "
+                "environment variable named by llm.api_key_env"
+            )
+        if self.api_key_env and (
+            not VARIABLE_NAME.fullmatch(self.api_key_env) or looks_like_key(self.api_key_env)
+        ):
+            raise ConfigError(
+                "llm.api_key_env: expected the NAME of the environment variable that holds the "
+                "API key (letters, digits and '_', not starting with a digit, e.g. "
+                "OPENAI_API_KEY), not the key itself (the value given is not shown)"
+            )
+        if not (
+            self.timeout > 0
+            and self.max_retries >= 0
+            and self.batch_size >= 1
+            and self.max_response_bytes >= 1
+            and self.max_retry_after >= 0
+        ):
+            raise ConfigError(
+                "llm: timeout must be > 0, max_retries >= 0, batch_size >= 1, "
+                "max_response_bytes >= 1, max_retry_after >= 0"
+            )
+
+
+def strip_userinfo(text: str) -> str:
+    """``text`` with the ``user:password@`` part of every URL in it removed."""
+    return USERINFO.sub("", text)
+
+
+def looks_like_key(name: str) -> bool:
+    """True when a part of ``name`` between underscores is token-shaped: 20 or more characters
+    mixing letters and digits (``gsk_8Hq...``, 64 hex digits), which variable names are not."""
+    return any(
+        len(p) >= 20 and any(c.isdigit() for c in p) and any(c.isalpha() for c in p)
+        for p in name.split("_")
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# transport: one request within a deadline and a size cap (plain functions and small classes)
+
+
+class TransportFailure(Exception):
+    """One attempt failed before a usable chat completion arrived; the message is the cause."""
+
+
+TRANSPORT_ERRORS = (OSError, http.client.HTTPException, ValueError, TransportFailure)
+"""What one attempt can raise besides HTTPError: every one is retried alike."""
+
+
+def time_left(deadline: float) -> float:
+    """Seconds until ``deadline`` (a ``time.monotonic`` value); TimeoutError once it has passed."""
+    left = deadline - time.monotonic()
+    if left <= 0:
+        raise TimeoutError("the request deadline has passed")
+    return left
+
+
+class _DeadlineReader(io.RawIOBase):
+    """Reads of a connected socket that all end by one deadline, however slowly bytes come."""
+
+    def __init__(self, sock, deadline: float) -> None:
+        super().__init__()
+        self._sock, self._deadline = sock, deadline
+        self._raw = sock.makefile("rb", buffering=0)
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buf) -> int:
+        self._sock.settimeout(time_left(self._deadline))
+        return self._raw.readinto(buf)
+
+    def close(self) -> None:
+        if not self.closed:
+            self._raw.close()
+        super().close()
+
+
+class _DeadlineSocket:
+    """A connected socket whose sends and reads end by ``deadline``; the rest is passed on."""
+
+    def __init__(self, sock, deadline: float) -> None:
+        self._sock, self._deadline = sock, deadline
+
+    def makefile(self, mode: str = "rb", *args, **kwargs) -> io.BufferedReader:
+        return io.BufferedReader(_DeadlineReader(self._sock, self._deadline))
+
+    def sendall(self, data) -> None:
+        self._sock.settimeout(time_left(self._deadline))
+        self._sock.sendall(data)
+
+    def __getattr__(self, name: str):
+        return getattr(self._sock, name)
+
+
+class _DeadlineConnect:
+    """Mixin for an ``http.client`` connection: connect (TCP and a TLS handshake), send and read
+    until the deadline given as ``deadline=`` (``time.monotonic`` seconds)."""
+
+    def __init__(self, *args, deadline: float, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._deadline = deadline
+        self._create_connection = self._open_socket
+
+    def _open_socket(self, address, timeout=None, source_address=None) -> socket.socket:
+        sock = socket.create_connection(address, time_left(self._deadline), source_address)
+        try:
+            sock.settimeout(time_left(self._deadline))  # bounds the whole TLS handshake
+        except TimeoutError:
+            sock.close()
+            raise
+        return sock
+
+    def connect(self) -> None:
+        self.timeout = time_left(self._deadline)
+        super().connect()
+        self.sock = _DeadlineSocket(self.sock, self._deadline)
+
+
+class _HTTPConnection(_DeadlineConnect, http.client.HTTPConnection):
+    pass
+
+
+class _HTTPSConnection(_DeadlineConnect, http.client.HTTPSConnection):
+    pass
+
+
+class _HTTPHandler(urllib.request.HTTPHandler):
+    def __init__(self, deadline: float) -> None:
+        super().__init__()
+        self._deadline = deadline
+
+    def http_open(self, req):
+        return self.do_open(functools.partial(_HTTPConnection, deadline=self._deadline), req)
+
+
+class _HTTPSHandler(urllib.request.HTTPSHandler):
+    def __init__(self, deadline: float) -> None:
+        super().__init__()
+        self._deadline = deadline
+
+    def https_open(self, req):
+        conn = functools.partial(_HTTPSConnection, deadline=self._deadline)
+        return self.do_open(conn, req, context=self._context)
+
+
+def open_within(req: urllib.request.Request, timeout: float):
+    """``urlopen(req)`` (proxies and redirects as urllib does them) where connecting, sending,
+    and reading the reply's headers and body all end within ``timeout`` seconds from now."""
+    deadline = time.monotonic() + timeout
+    opener = urllib.request.build_opener(_HTTPHandler(deadline), _HTTPSHandler(deadline))
+    return opener.open(req, timeout=timeout)
+
+
+def read_body(resp, cap: int) -> bytes:
+    """The whole body of ``resp``, at most ``cap`` bytes; TransportFailure for a longer body or
+    one that ends before its Content-Length."""
+    too_long = TransportFailure(f"the reply is longer than llm.max_response_bytes ({cap} bytes)")
+    declared = (resp.headers.get("Content-Length") or "").strip()
+    chunked = "chunked" in (resp.headers.get("Transfer-Encoding") or "").lower()
+    expected = int(declared) if declared.isdigit() and not chunked else None
+    if expected is not None and expected > cap:
+        raise too_long
+    buf = bytearray()
+    while len(buf) <= cap:
+        chunk = resp.read(min(1 << 16, cap + 1 - len(buf)))
+        if not chunk:
+            break
+        buf += chunk
+    if len(buf) > cap:
+        raise too_long
+    if expected is not None and len(buf) < expected:
+        raise TransportFailure(f"the reply ended early ({len(buf)} of {expected} bytes)")
+    return bytes(buf)
+
+
+def transport_cause(exc: BaseException, timeout: float) -> str:
+    """One line saying why an attempt failed, for an exception of ``TRANSPORT_ERRORS``."""
+    reason = getattr(exc, "reason", None) if isinstance(exc, urllib.error.URLError) else exc
+    if not isinstance(reason, BaseException):
+        return f"connection failed: {reason}"
+    if isinstance(reason, TransportFailure):
+        return str(reason)
+    if isinstance(reason, TimeoutError):
+        return f"no complete reply within {timeout} s"
+    if isinstance(reason, http.client.IncompleteRead):
+        more = f", {reason.expected} more expected" if reason.expected is not None else ""
+        return f"the reply ended early ({len(reason.partial)} bytes read{more})"
+    if isinstance(reason, http.client.RemoteDisconnected):
+        return "the server closed the connection without a reply"
+    if isinstance(reason, ConnectionError) or isinstance(exc, urllib.error.URLError):
+        return f"connection failed: {reason}"
+    text = " ".join(str(reason).split())[:200]
+    if isinstance(reason, http.client.HTTPException):
+        return f"not an HTTP reply ({type(reason).__name__}: {text})"
+    return f"{type(reason).__name__}: {text}"
+
+
+def parse_retry_after(value: str | None) -> float | None:
+    """Seconds to wait from a Retry-After header value (delay-seconds or an HTTP date, a past
+    date = 0); None when absent or unreadable."""
+    if value is None:
+        return None
+    v = value.strip()
+    if v.isdigit():
+        return float(v)
+    try:
+        when = email.utils.parsedate_to_datetime(v)
+    except (TypeError, ValueError, IndexError):
+        return None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=timezone.utc)
+    return max(0.0, (when - datetime.now(timezone.utc)).total_seconds())
+
+
+def error_detail(exc: urllib.error.HTTPError, limit: int = 300) -> str:
+    """The first ``limit`` bytes of an HTTP error reply's body on one line ('' if unreadable)."""
+    try:
+        raw = exc.read(limit)
+    except TRANSPORT_ERRORS:
+        raw = b""
+    finally:
+        exc.close()
+    return " ".join(raw.decode("utf-8", "replace").split())
 
 
 class InvalidReply(Exception):
@@ -260,9 +521,18 @@ class OpenAICompatLLM:
         self._fallback = None
 
     # -- HTTP --------------------------------------------------------------------------------
+    def _key(self) -> str:
+        return os.environ.get(self.cfg.api_key_env, "").strip() if self.cfg.api_key_env else ""
+
+    def redact(self, text: str) -> str:
+        """``text`` without URL user info and without the API key, fit for a log or an error."""
+        text = strip_userinfo(text)
+        key = self._key()
+        return text.replace(key, "***") if len(key) >= 4 else text
+
     def _headers(self) -> dict[str, str]:
         h = {"Content-Type": "application/json", "Accept": "application/json"}
-        key = os.environ.get(self.cfg.api_key_env, "") if self.cfg.api_key_env else ""
+        key = self._key()
         if key:
             h["Authorization"] = f"Bearer {key}"
         return h
@@ -285,7 +555,8 @@ class OpenAICompatLLM:
         return body
 
     def post(self, body: dict) -> str:
-        """One chat completion; the reply's message content. Retries transport failures."""
+        """One chat completion; the reply's message content. Retries transport failures; after
+        the last attempt (or at once for a 4xx other than 429) LLMError naming URL and cause."""
         data = json.dumps(body).encode("utf-8")
         delay, last = self.cfg.backoff, ""
         attempts = self.cfg.max_retries + 1
@@ -293,49 +564,52 @@ class OpenAICompatLLM:
             req = urllib.request.Request(
                 self.url, data=data, headers=self._headers(), method="POST"
             )
+            retry_after = None
             try:
-                with urllib.request.urlopen(req, timeout=self.cfg.timeout) as resp:
-                    raw = resp.read()
+                with open_within(req, self.cfg.timeout) as resp:
+                    raw = read_body(resp, self.cfg.max_response_bytes)
                 return self._content(raw)
             except urllib.error.HTTPError as exc:
-                detail = exc.read()[:300].decode("utf-8", "replace").strip()
+                detail = error_detail(exc)
                 if exc.code < 500 and exc.code != 429:
-                    raise LLMError(f"{self.url}: HTTP {exc.code} {exc.reason}: {detail}") from None
+                    raise LLMError(
+                        self.redact(f"{self.url}: HTTP {exc.code} {exc.reason}: {detail}")
+                    ) from None
                 last = f"HTTP {exc.code} {exc.reason}: {detail}"
-            except TimeoutError:
-                last = f"no reply within {self.cfg.timeout} s"
-            except (urllib.error.URLError, ConnectionError, OSError) as exc:
-                reason = getattr(exc, "reason", exc)
-                last = (
-                    f"timed out after {self.cfg.timeout} s"
-                    if isinstance(reason, TimeoutError)
-                    else f"connection failed: {reason}"
-                )
+                if exc.code in (429, 503):
+                    retry_after = parse_retry_after(exc.headers.get("Retry-After"))
+            except TRANSPORT_ERRORS as exc:
+                last = transport_cause(exc, self.cfg.timeout)
             if attempt + 1 < attempts:
-                wait = min(delay, self.cfg.backoff_max)
+                wait, asked = min(delay, self.cfg.backoff_max), ""
+                if retry_after is not None:
+                    wait = max(wait, min(retry_after, self.cfg.max_retry_after))
+                    asked = (
+                        f" (Retry-After {retry_after:.0f} s, at most {self.cfg.max_retry_after} s)"
+                    )
                 log.warning(
-                    "llm %s: %s; retry %d/%d in %.1f s",
-                    self.url,
-                    last,
-                    attempt + 1,
-                    self.cfg.max_retries,
-                    wait,
+                    "%s",
+                    self.redact(
+                        f"llm {self.url}: {last}; retry {attempt + 1}/{self.cfg.max_retries} "
+                        f"in {wait:.1f} s{asked}"
+                    ),
                 )
-                time.sleep(wait)
+                _sleep(wait)
                 delay *= 2
-        raise LLMError(f"{self.url}: no usable reply after {attempts} attempts: {last}")
+        raise LLMError(
+            self.redact(f"{self.url}: no usable reply after {attempts} attempts: {last}")
+        )
 
     def _content(self, raw: bytes) -> str:
         try:
             env = json.loads(raw)
             content = env["choices"][0]["message"]["content"]
         except (json.JSONDecodeError, UnicodeDecodeError, KeyError, IndexError, TypeError):
-            raise LLMError(
-                f"{self.url}: the server's reply is not a chat completion "
-                f"(first bytes: {raw[:120]!r})"
+            raise TransportFailure(
+                f"the server's reply is not a chat completion (first bytes: {raw[:120]!r})"
             ) from None
         if not isinstance(content, str):
-            raise LLMError(f"{self.url}: the reply's message content is not text")
+            raise TransportFailure("the reply's message content is not text")
         return content
 
     # -- conversation with one validation retry -------------------------------------------------
@@ -371,7 +645,9 @@ class OpenAICompatLLM:
                     },
                 ]
         raise LLMError(
-            f"llm {self.cfg.model} at {self.url}: reply still invalid after one retry: {error}"
+            self.redact(
+                f"llm {self.cfg.model} at {self.url}: reply still invalid after one retry: {error}"
+            )
         )
 
     def _or_fallback(self, what: str, call: Callable[[], T], fallback: Callable[[Any], T]) -> T:
