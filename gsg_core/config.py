@@ -15,8 +15,8 @@ import json
 import re
 import types
 import typing
-from dataclasses import MISSING, dataclass, field
 from collections.abc import Sequence
+from dataclasses import MISSING, dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Union
 
@@ -247,6 +247,8 @@ def to_dict(obj: Any) -> Any:
 def read_yaml(path: str | Path) -> dict:
     """Read a YAML config file as plain data; ConfigError for a missing or malformed file."""
     p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"config {p} is a directory, not a YAML file (e.g. configs/replica.yaml)")
     if not p.is_file():
         raise ConfigError(f"config file not found: {p}")
     try:
@@ -258,6 +260,8 @@ def read_yaml(path: str | Path) -> dict:
         raise ConfigError(f"{p}: malformed YAML{at}: {problem}") from None
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{p}: not a UTF-8 text file: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from None
     if data is None:
         return {}
     if not isinstance(data, dict):

@@ -16,7 +16,8 @@ class ConfigError(GsgError):
 
 
 class PluginLoadError(GsgError):
-    """A plugin could not be imported or registered (names the entry point and the cause)."""
+    """A plugin could not be imported or registered, or built a component that lacks the methods
+    of its kind's Protocol (names the plugin, the entry point and the cause)."""
 
 
 class PluginUnavailableError(GsgError):

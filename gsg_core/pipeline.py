@@ -6,7 +6,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from gsg_core.config import RunConfig
+from gsg_core.interfaces import Detector, Embedder, FrameSource, LLMClassifier, Segmenter
 from gsg_core.registry import Registry, default_registry
+from gsg_core.rendering import Renderer
 from gsg_core.types import Detection, Frame
 
 
@@ -14,9 +16,9 @@ from gsg_core.types import Detection, Frame
 class Perception:
     """detector -> segmenter -> embedder, as configured."""
 
-    detector: Any
-    segmenter: Any
-    embedder: Any
+    detector: Detector
+    segmenter: Segmenter
+    embedder: Embedder
 
     def __call__(self, frame: Frame) -> list[Detection]:
         dets = self.detector.detect(frame)
@@ -28,10 +30,13 @@ class Perception:
 
 @dataclass
 class Components:
-    source: Any
+    """The plugins of one run, each checked against its kind's Protocol by ``Registry.create``."""
+
+    source: FrameSource | None
+    """None when built with ``source=False``."""
     perception: Perception
-    renderer: Any
-    llm: Any
+    renderer: Renderer
+    llm: LLMClassifier
 
 
 def build(

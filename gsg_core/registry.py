@@ -1,10 +1,19 @@
-"""The plugin registry: loads ``gsg`` entry points through pluggy and indexes specs by kind/name."""
+"""The plugin registry: loads ``gsg`` entry points through pluggy and indexes specs by kind/name.
+
+Loading the registry and asking every plugin whether it is available (``gsg plugins``) import the
+plugin modules only: model and kernel libraries (numba, gsplat, onnxruntime, open_clip,
+pyrealsense2, mcap) are imported by the factories, so :meth:`Registry.create` is where one that
+fails to load is reported.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import importlib.metadata as md
+import importlib.util
+import inspect
 import logging
+import sys
 import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -35,17 +44,25 @@ def always_available() -> Availability:
 
 
 def requires_modules(*modules: str, extra: str | None = None) -> Callable[[], Availability]:
-    """An ``available()`` probe that checks ``modules`` import; the reason names the pip extra."""
+    """An ``available()`` probe: every one of ``modules`` (top-level names) is installed.
+
+    It finds them on the path without importing them, so that listing the plugins loads no model
+    library. One that is installed but fails to load (a missing libusb, a CUDA mismatch) fails in
+    the plugin's factory, which :meth:`Registry.create` reports as a PluginUnavailableError. The
+    reason names the pip extra.
+    """
 
     def probe() -> Availability:
-        import importlib
-
         for m in modules:
             try:
-                importlib.import_module(m)
-            except Exception as exc:  # ImportError, or a binary that fails to load (libusb, CUDA)
+                found = m in sys.modules or importlib.util.find_spec(m) is not None
+            except (ImportError, ValueError) as exc:  # a broken parent package, a bad __spec__
+                found, why = False, f"{type(exc).__name__}: {exc}"
+            else:
+                why = "not installed"
+            if not found:
                 hint = f" (pip install 'gsg[{extra}]')" if extra else ""
-                return Availability(False, f"cannot import {m}: {type(exc).__name__}: {exc}{hint}")
+                return Availability(False, f"cannot import {m}: {why}{hint}")
         return Availability(True)
 
     return probe
@@ -197,18 +214,91 @@ class Registry:
         return self._specs[kind][name].spec
 
     def create(self, kind: str, name: str, config: Any) -> Any:
-        """Build the component; PluginUnavailableError with the probe's reason if it cannot run."""
+        """Build the component of ``kind`` called ``name`` from ``config`` (its config dataclass).
+
+        PluginUnavailableError with the probe's reason if it cannot run here, or when the factory
+        raises ImportError (a library that is installed but does not load). PluginLoadError
+        naming the plugin, its entry point and the missing members when the product is not a
+        component of its kind (:func:`missing_members` of :func:`kind_protocol`).
+        """
         spec = self.get(kind, name)
         avail = spec.available()
         if not avail.ok:
             raise PluginUnavailableError(
                 f"{kind} plugin '{name}' is not available here: {avail.reason}"
             )
-        return spec.factory(config)
+        try:
+            product = spec.factory(config)
+        except ImportError as exc:
+            raise PluginUnavailableError(
+                f"{kind} plugin '{name}' is not available here: {type(exc).__name__}: {exc}"
+            ) from exc
+        protocol = kind_protocol(kind)
+        missing = missing_members(product, protocol)
+        if missing:
+            ls = self._specs[kind][name]
+            raise PluginLoadError(
+                f"{kind} plugin '{name}' (entry point '{ls.entry_point}', distribution "
+                f"{ls.distribution}): the {type(product).__name__} its factory returned is not a "
+                f"{protocol.__module__}.{protocol.__name__}: missing {', '.join(missing)}"
+            )
+        return product
 
     def hook(self):
         """The pluggy hook relay, for the run-phase hooks (``registry.hook().gsg_frame_done(...)``)."""
         return self.pm.hook
+
+
+def kind_protocol(kind: str) -> type:
+    """The Protocol a factory of ``kind`` must return (gsg_core.interfaces, gsg_core.rendering)."""
+    from gsg_core import interfaces, rendering
+
+    return {
+        "source": interfaces.FrameSource,
+        "detector": interfaces.Detector,
+        "segmenter": interfaces.Segmenter,
+        "embedder": interfaces.Embedder,
+        "renderer": rendering.Renderer,
+        "llm": interfaces.LLMClassifier,
+    }[kind]
+
+
+def protocol_members(protocol: type) -> dict[str, bool]:
+    """What ``protocol`` asks for: member name -> True for a method, False for an attribute or a
+    property. Members are the annotations and the functions written in the bodies of the
+    protocol and its protocol bases (not what ``typing.Protocol`` adds)."""
+    members: dict[str, bool] = {}
+    for cls in reversed(protocol.__mro__):
+        if cls is object or cls.__module__ == "typing":
+            continue
+        for attr in inspect.get_annotations(cls):
+            members[attr] = False
+        for attr, value in vars(cls).items():
+            fn = value.fget if isinstance(value, property) else value
+            if inspect.isfunction(fn) and fn.__qualname__.startswith(f"{cls.__qualname__}."):
+                members[attr] = not isinstance(value, property)
+    return members
+
+
+def missing_members(obj: Any, protocol: type) -> list[str]:
+    """The members of ``protocol`` that ``obj`` lacks, as "method x" / "attribute y" (sorted).
+
+    Looked up without calling properties; special methods (``__len__``) on the type, where
+    Python looks for them; methods must be callable."""
+    missing = []
+    for attr, is_method in sorted(protocol_members(protocol).items()):
+        special = attr.startswith("__") and attr.endswith("__")
+        owner = type(obj) if special else obj
+        try:
+            inspect.getattr_static(owner, attr)
+            present = True
+        except AttributeError:  # an object that makes its attributes in __getattr__
+            present = not special and hasattr(obj, attr)
+        if present and is_method:
+            present = callable(getattr(owner, attr, None))
+        if not present:
+            missing.append(f"{'method' if is_method else 'attribute'} {attr}")
+    return missing
 
 
 _default: Registry | None = None

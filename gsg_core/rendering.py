@@ -2,9 +2,10 @@
 
 A backend module exposes one function::
 
-    render(gaussians, camera, pose, *, outputs=ALL_OUTPUTS, subset=None) -> RenderOutput
+    render(gaussians, camera, pose, *, outputs=ALL_OUTPUTS, subset=None, **options) -> RenderOutput
 
-and its plugin factory returns an object with that ``render`` method (see ``Renderer``).
+that starts with :func:`check_render_inputs`, and its plugin factory returns a
+:class:`BackendRenderer`: that function with the plugin's options bound, i.e. a ``Renderer``.
 
 Semantics (identical across backends, checked against a float64 brute-force renderer in the tests):
 - Gaussians are transformed into the camera by ``inv(pose)``; a Gaussian with camera depth
@@ -27,11 +28,15 @@ Semantics (identical across backends, checked against a float64 brute-force rend
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import torch
 
+from gsg_core.errors import ConfigError, PluginLoadError, ShapeError
 from gsg_core.gaussians import Gaussians
 from gsg_core.types import Camera
 
@@ -92,9 +97,82 @@ class Renderer(Protocol):
 
 
 def check_outputs(outputs: frozenset[str] | set[str]) -> frozenset[str]:
-    from gsg_core.errors import ConfigError
-
+    """``outputs`` as a frozenset; ConfigError naming any name not in ``ALL_OUTPUTS``."""
     bad = set(outputs) - ALL_OUTPUTS
     if bad:
         raise ConfigError(f"unknown render outputs {sorted(bad)}; allowed: {sorted(ALL_OUTPUTS)}")
     return frozenset(outputs)
+
+
+def check_render_inputs(
+    backend: str,
+    gaussians: Gaussians,
+    pose: torch.Tensor,
+    outputs: frozenset[str] | set[str],
+    subset: torch.Tensor | None,
+    *,
+    device_type: str | None = None,
+) -> tuple[frozenset[str], torch.Tensor | None]:
+    """Validate the arguments of backend ``backend``'s ``render``; return (outputs, indices).
+
+    gaussians: N Gaussians; on a device of type ``device_type`` ("cpu") when that is given.
+    pose:      [4,4] floating camera-to-world.
+    outputs:   names from ``ALL_OUTPUTS``.
+    subset:    None, or [N] bool, the Gaussians to render.
+
+    Returns ``outputs`` as a frozenset and the indices [K] int64 (on the Gaussians' device) of the
+    subset's Gaussians, or None when ``subset`` is None (render all N). Raises ConfigError for an
+    unknown output and ShapeError, naming the backend and the argument, for the rest.
+    """
+    outputs = check_outputs(outputs)
+    if tuple(pose.shape) != (4, 4) or not torch.is_floating_point(pose):
+        raise ShapeError(
+            f"render ({backend}): pose must be a float [4,4] camera-to-world tensor, "
+            f"got {pose.dtype} {list(pose.shape)}"
+        )
+    home = gaussians.means.device
+    if device_type is not None and home.type != device_type:
+        raise ShapeError(f"render ({backend}): Gaussians are on {home}, need {device_type}")
+    if subset is None:
+        return outputs, None
+    n = len(gaussians)
+    if subset.dtype != torch.bool or tuple(subset.shape) != (n,):
+        raise ShapeError(
+            f"render ({backend}): subset must be a [{n}] bool mask, "
+            f"got {subset.dtype} {list(subset.shape)}"
+        )
+    return outputs, subset.to(home).nonzero().squeeze(1)
+
+
+RenderFunction = Callable[..., RenderOutput]
+"""A backend's ``render(gaussians, camera, pose, *, outputs, subset, **options)``."""
+
+
+class BackendRenderer(Renderer):
+    """A ``Renderer`` made of a backend's ``render`` function and the plugin's config dataclass.
+
+    Every field of ``cfg`` is passed to ``render_fn`` as the keyword argument of the same name
+    (``tile_size``, ``threads``, ...), so a backend's config lists exactly its ``render`` options.
+    A field that ``render_fn`` does not take is a PluginLoadError when the renderer is built.
+    """
+
+    def __init__(self, name: str, render_fn: RenderFunction, cfg: Any) -> None:
+        self.name = name
+        """The plugin's name (``renderer.type``)."""
+        self.cfg = cfg
+        """The plugin's options (a dataclass instance)."""
+        self._render_fn = render_fn
+        self._options = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+        try:
+            inspect.signature(render_fn).bind_partial(None, None, None, **self._options)
+        except TypeError as exc:
+            raise PluginLoadError(
+                f"renderer '{name}': the options {sorted(self._options)} of "
+                f"{type(cfg).__name__} do not fit {render_fn.__module__}.{render_fn.__qualname__}: {exc}"
+            ) from None
+
+    def render(self, gaussians, camera, pose, *, outputs=ALL_OUTPUTS, subset=None) -> RenderOutput:
+        """:meth:`Renderer.render` (same arguments and types) with the plugin's options."""
+        return self._render_fn(
+            gaussians, camera, pose, outputs=outputs, subset=subset, **self._options
+        )

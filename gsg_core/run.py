@@ -45,7 +45,7 @@ from gsg_core.config import RunConfig, config_to_dict, load_run_config
 from gsg_core.dynamic.changes import ChangeEvent, announce_events, changes_files
 from gsg_core.dynamic.session import ChangeSession
 from gsg_core.dynamic.unaffected import unaffected_report
-from gsg_core.errors import ConfigError, LLMError, SourceError
+from gsg_core.errors import ConfigError, LLMError, MapFormatError, SourceError
 from gsg_core.geometry import ate_rmse
 from gsg_core.graph import scene_graph as sg
 from gsg_core.graph.classify import classify_objects
@@ -400,7 +400,12 @@ def resolve_run_config(
     resuming without a file, the resumed map's own resolved config plus the overrides."""
     if resume is None or config_path is not None:
         return load_run_config(config_path, overrides)
-    return load_run_config(None, overrides, base=dict(read_manifest(resume).config),
+    saved_config = read_manifest(resume).config
+    if not saved_config:
+        raise MapFormatError(f"{resume}/manifest.json: key 'config' is missing or empty, so the "
+                             "source the map was built from is unknown; give its run config "
+                             "with -c FILE")  # fmt: skip
+    return load_run_config(None, overrides, base=dict(saved_config),
                            base_origin=f"{resume}/manifest.json")  # fmt: skip
 
 

@@ -2,7 +2,8 @@
 
 Each module of ``gsg_plugins.<package>`` that defines a module-level ``PLUGIN_SPECS`` list
 contributes its specs. Modules must import cheaply: heavy libraries (onnxruntime, open_clip,
-pyrealsense2, gsplat, numba) are imported inside factories and ``available()`` probes.
+pyrealsense2, gsplat, numba) are imported inside factories; ``available()`` probes check that a
+library is installed without importing it (tests/test_boundaries.py checks this).
 """
 
 from __future__ import annotations

@@ -7,9 +7,13 @@ leaves behind, so entry-point discovery runs the real code path.
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
-import tomllib
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # tomli: the same parser as a package; the test extra installs it on Python 3.10
+    import tomli as tomllib
 
 REPO = Path(__file__).resolve().parents[1]
 THIRDPARTY = REPO / "tests" / "thirdparty_plugin"

@@ -57,3 +57,51 @@ def test_nothing_imports_the_cli():
         and any(m.startswith("gsg_core.cli") for m in _imports(p))
     ]
     assert offenders == []
+
+
+HEAVY = (
+    "numba",
+    "llvmlite",
+    "gsplat",
+    "onnxruntime",
+    "open_clip",
+    "pyrealsense2",
+    "mcap",
+    "mcap_ros2",
+)
+"""Kernel and model libraries (top-level names) that only a plugin's factory may import."""
+
+LIST_PLUGINS = f"""
+import contextlib, io, json, sys
+
+def heavy():
+    return sorted(m for m in sys.modules
+                  if m.split(".")[0] in {HEAVY!r} or m.endswith("._cpu_kernels"))
+
+from gsg_core.registry import default_registry
+default_registry()
+after_load = heavy()
+from gsg_core.cli.main import main
+with contextlib.redirect_stdout(io.StringIO()) as out:
+    rc = main(["plugins", "--json"])
+rows = json.loads(out.getvalue())["plugins"]
+print(json.dumps({{"rc": rc, "after_load": after_load, "after_list": heavy(),
+                  "names": sorted(r["kind"] + ":" + r["name"] for r in rows)}}))
+"""
+
+
+def test_registry_and_gsg_plugins_import_no_kernel_or_model_library():
+    import json
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-c", LIST_PLUGINS], capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads(proc.stdout.splitlines()[-1])
+    assert res["rc"] == 0
+    assert {"renderer:cpu", "renderer:gsplat", "detector:yolo_world", "source:mcap"} <= set(
+        res["names"]
+    )
+    assert res["after_load"] == [] and res["after_list"] == []

@@ -14,7 +14,7 @@ from plugin_env import THIRDPARTY, env_with_paths, thirdparty_site, write_dist_i
 
 from gsg_core import hookimpl
 from gsg_core.errors import ConfigError, PluginLoadError, PluginUnavailableError
-from gsg_core.registry import Availability, PluginSpec, Registry
+from gsg_core.registry import Availability, PluginSpec, Registry, requires_modules
 
 
 @dataclass
@@ -23,6 +23,16 @@ class Cfg:
 
     k: int = 1
     """A number."""
+
+
+class _Made:
+    """A detector product that remembers its config's ``k``."""
+
+    def __init__(self, cfg: Cfg) -> None:
+        self.k = cfg.k
+
+    def detect(self, frame):
+        return []
 
 
 def _module(name: str, **hooks) -> types.ModuleType:
@@ -37,7 +47,7 @@ def _spec(name="thing", kind="detector", **kw) -> PluginSpec:
         name,
         kind,
         kw.pop("config_cls", Cfg),
-        kw.pop("factory", lambda c: ("made", c.k)),
+        kw.pop("factory", _Made),
         kw.pop("description", "a test plugin"),
         **kw,
     )
@@ -57,7 +67,7 @@ def test_register_create_and_unknown_name_lists_known():
         _module("m1", gsg_register_detectors=lambda: [_spec("a"), _spec("b")]), "m1", "dist1"
     )
     assert reg.names("detector") == ["a", "b"]
-    assert reg.create("detector", "a", Cfg(k=7)) == ("made", 7)
+    assert reg.create("detector", "a", Cfg(k=7)).k == 7
     with pytest.raises(ConfigError, match=r"unknown detector plugin 'zzz'; known: a, b"):
         reg.get("detector", "zzz")
 
@@ -107,6 +117,18 @@ def test_unavailable_plugin_says_why():
     reg.register_module(_module("m", gsg_register_detectors=lambda: [spec]), "m", "d")
     with pytest.raises(PluginUnavailableError, match="not available here: CUDA is not available"):
         reg.create("detector", "gpuonly", Cfg())
+
+
+def test_requires_modules_finds_without_importing(tmp_path, monkeypatch):
+    (tmp_path / "gsg_probe_target.py").write_text("raise ImportError('libfoo.so: cannot open')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert requires_modules("gsg_probe_target")().ok
+    assert "gsg_probe_target" not in sys.modules
+    missing = requires_modules("gsg_probe_target", "gsg_no_such_module_x", extra="onnx")()
+    assert not missing.ok
+    assert missing.reason == (
+        "cannot import gsg_no_such_module_x: not installed (pip install 'gsg[onnx]')"
+    )
 
 
 def _load_from(site, monkeypatch) -> Registry:
@@ -160,6 +182,161 @@ def test_thirdparty_plugin_is_discovered_and_used(tmp_path, monkeypatch):
     det = reg.create("detector", "example_red", ls.spec.config_cls())
     (d,) = det.detect(frame)
     assert d.box.tolist() == [8, 5, 20, 10] and d.mask.sum() == 60
+
+
+HALF_PLUGIN = """
+from dataclasses import dataclass
+
+import numpy as np
+
+from gsg_core import hookimpl
+from gsg_core.registry import PluginSpec
+from gsg_core.rendering import BackendRenderer, RenderOutput
+
+
+@dataclass
+class NoOptions:
+    \"\"\"No options.\"\"\"
+
+
+@dataclass
+class GainOptions:
+    gain: int = 3
+
+
+@dataclass
+class TileOptions:
+    tiles: int = 16
+
+
+def gain_render(gaussians, camera, pose, *, outputs, subset, gain=1):
+    \"\"\"Reports its ``gain`` option as ``blended_pairs``.\"\"\"
+    return RenderOutput(blended_pairs=gain)
+
+
+class TextOnly:
+    \"\"\"Embeds text but has no detection embedding and no ``dim``.\"\"\"
+
+    def embed_text(self, texts):
+        return np.zeros((len(texts), 4), np.float32)
+
+
+class Complete(TextOnly):
+    dim = 4
+
+    def embed_detections(self, frame, detections):
+        return detections
+
+
+class NamelessRenderer:
+    def render(self, gaussians, camera, pose, *, outputs=None, subset=None):
+        raise AssertionError("never called")
+
+
+class LazySource:
+    \"\"\"A frame source whose camera is only known once it has been opened.\"\"\"
+
+    @property
+    def camera(self):
+        raise AssertionError("the registry must not call properties")
+
+    def __iter__(self):
+        return iter(())
+
+    def __len__(self):
+        return 0
+
+
+def needs_libfoo(cfg):
+    import gsg_no_such_module_libfoo  # noqa: F401
+
+
+@hookimpl
+def gsg_register_embedders():
+    return [
+        PluginSpec("half", "embedder", NoOptions, lambda c: TextOnly(), "text only"),
+        PluginSpec("complete", "embedder", NoOptions, lambda c: Complete(), "complete"),
+        PluginSpec("libfoo", "embedder", NoOptions, needs_libfoo, "needs libfoo"),
+    ]
+
+
+@hookimpl
+def gsg_register_renderers():
+    return [
+        PluginSpec("nameless", "renderer", NoOptions, lambda c: NamelessRenderer(), "x"),
+        PluginSpec(
+            "gain", "renderer", GainOptions, lambda c: BackendRenderer("gain", gain_render, c), "x"
+        ),
+        PluginSpec(
+            "tiles", "renderer", TileOptions, lambda c: BackendRenderer("tiles", gain_render, c), "x"
+        ),
+    ]
+
+
+@hookimpl
+def gsg_register_sources():
+    return [PluginSpec("lazy", "source", NoOptions, lambda c: LazySource(), "lazy camera")]
+"""
+
+
+@pytest.fixture
+def half_registry(tmp_path, monkeypatch) -> Registry:
+    """A registry of the built-in plugins plus the third-party ``gsg_half_plugin``."""
+    (tmp_path / "gsg_half_plugin.py").write_text(HALF_PLUGIN)
+    write_dist_info(tmp_path, "gsg-half-plugin", {"half": "gsg_half_plugin"})
+    monkeypatch.syspath_prepend(str(tmp_path))
+    eps = [ep for ep in md.entry_points(group="gsg") if ep.dist and ep.dist.name == "gsg"]
+    eps += [ep for d in md.distributions(path=[str(tmp_path)]) for ep in d.entry_points]
+    return Registry.load(entry_points=eps)
+
+
+def test_create_names_what_a_product_lacks(half_registry):
+    reg = half_registry
+    cfg = reg.get("embedder", "half").config_cls()
+    with pytest.raises(PluginLoadError) as exc:
+        reg.create("embedder", "half", cfg)
+    assert str(exc.value) == (
+        "embedder plugin 'half' (entry point 'half', distribution gsg-half-plugin): the TextOnly "
+        "its factory returned is not a gsg_core.interfaces.Embedder: missing attribute dim, "
+        "method embed_detections"
+    )
+    assert reg.create("embedder", "complete", cfg).dim == 4
+    with pytest.raises(PluginLoadError, match="renderer plugin 'nameless'.*not a gsg_core.rendering.Renderer: "
+                       r"missing attribute name$"):  # fmt: skip
+        reg.create("renderer", "nameless", cfg)
+    assert len(reg.create("source", "lazy", cfg)) == 0  # its camera property was not called
+
+
+def test_backend_renderer_binds_the_config_fields(half_registry):
+    reg = half_registry
+    r = reg.create("renderer", "gain", reg.get("renderer", "gain").config_cls(gain=5))
+    assert r.name == "gain"
+    assert r.render(None, None, None).blended_pairs == 5
+    with pytest.raises(
+        PluginLoadError,
+        match=r"renderer 'tiles': the options \['tiles'\] of TileOptions do not fit "
+        r"gsg_half_plugin.gain_render: got an unexpected keyword argument 'tiles'",
+    ):
+        reg.create("renderer", "tiles", reg.get("renderer", "tiles").config_cls())
+
+
+def test_factory_import_error_is_unavailable(half_registry):
+    cfg = half_registry.get("embedder", "libfoo").config_cls()
+    with pytest.raises(
+        PluginUnavailableError,
+        match="embedder plugin 'libfoo' is not available here: ModuleNotFoundError: "
+        "No module named 'gsg_no_such_module_libfoo'",
+    ):
+        half_registry.create("embedder", "libfoo", cfg)
+
+
+def test_run_config_with_an_incomplete_plugin_fails_while_building(half_registry):
+    from gsg_core.config import load_run_config
+    from gsg_core.pipeline import build
+
+    cfg = load_run_config(None, ["embedder.type=half"], registry=half_registry)
+    with pytest.raises(PluginLoadError, match="embedder plugin 'half'.*missing attribute dim"):
+        build(cfg, half_registry)
 
 
 def test_gsg_plugins_json_lists_builtin_and_thirdparty(tmp_path):

@@ -17,7 +17,6 @@ from scene_graph_scenes import (
 
 from gsg_core.errors import ConfigError, LLMError, ShapeError
 from gsg_core.evaluation.retrieval import (
-    GtObject,
     QuerySpec,
     evaluate_retrieval,
     load_queries,
@@ -30,6 +29,7 @@ from gsg_core.graph.retrieval import (
     retrieve,
 )
 from gsg_core.graph.scene_graph import GraphConfig, build_scene_graph
+from gsg_core.ground_truth import SceneObject
 
 
 @pytest.fixture(scope="module")
@@ -171,14 +171,14 @@ def test_with_the_label_text_embedder():
 # evaluation
 
 
-def _gt(offset: int = 100) -> dict[int, GtObject]:
+def _gt(offset: int = 100) -> dict[int, SceneObject]:
     """Ground truth of the room with ids shifted (the mapper numbers objects itself)."""
     out = {}
     for oid, (label, cat, parts, p) in ROOM.items():
         lo = np.min([a for a, _ in parts], axis=0)
         hi = np.max([b for _, b in parts], axis=0)
-        out[oid + offset] = GtObject(oid + offset, label, cat, p + offset if p else None,
-                                     (lo + hi) / 2, lo, hi)  # fmt: skip
+        out[oid + offset] = SceneObject(oid + offset, label, cat, p + offset if p else None,
+                                        (lo + hi) / 2, lo, hi)  # fmt: skip
     return out
 
 

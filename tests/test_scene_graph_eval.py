@@ -19,9 +19,10 @@ from scene_graph_scenes import (
 import gsg_core.registry as registry_mod
 from gsg_core.cli.main import main
 from gsg_core.evaluation.graph import evaluate_graph
-from gsg_core.evaluation.retrieval import GtObject, match_ground_truth
+from gsg_core.evaluation.retrieval import match_ground_truth
 from gsg_core.graph.retrieval import query_map_from_graph
 from gsg_core.graph.scene_graph import GraphConfig, build_scene_graph
+from gsg_core.ground_truth import SceneObject
 
 
 def _gt(offset=100, relabel=None, reparent=None):
@@ -31,8 +32,8 @@ def _gt(offset=100, relabel=None, reparent=None):
         hi = np.max([b for _, b in parts], axis=0)
         cat = (relabel or {}).get(oid, cat)
         p = (reparent or {}).get(oid, p)
-        out[oid + offset] = GtObject(oid + offset, label, cat, p + offset if p else None,
-                                     (lo + hi) / 2, lo, hi)  # fmt: skip
+        out[oid + offset] = SceneObject(oid + offset, label, cat, p + offset if p else None,
+                                        (lo + hi) / 2, lo, hi)  # fmt: skip
     return out
 
 
@@ -64,7 +65,7 @@ def test_errors_are_counted(qmap):
     # an unmatched ground-truth object's relation is a miss (and the map's edge is spurious)
     gt = _gt()
     g13 = gt[113]
-    gt[113] = GtObject(
+    gt[113] = SceneObject(
         113, "cushion", g13.category, g13.parent, g13.center, g13.bbox_min, g13.bbox_max
     )
     res = evaluate_graph(qmap, gt, match_ground_truth(gt, qmap))

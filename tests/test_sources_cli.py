@@ -42,18 +42,18 @@ def test_inspect_replica_json(tmp_path: Path, capsys) -> None:
         ],
     )
     assert rc == 0
-    assert info["source"] == "replica" and info["frames"] == 6
+    assert info["source"] == "replica" and info["frames"] == 5  # frame 3 has no depth
     assert info["resolution"] == [32, 24] and info["intrinsics"]["fx"] == 20.0
     assert info["depth_scale"] == 6553.5
     assert info["pose_source"] == "ground_truth"
     np.testing.assert_allclose(info["first_pose"]["matrix"], _pose(0), atol=1e-9)
     np.testing.assert_allclose(info["last_pose"]["matrix"], _pose(5), atol=1e-9)
     lo, hi = info["depth_range"]
-    # the ramp of make_replica: 0.5 + 0.1 x + 0.05 y + 0.2 k, hole at (0, 0); frames 0 and 5 sampled
+    # the ramp of make_replica: 0.5 + 0.1 x + 0.05 y + 0.2 k, hole at (0, 0); the first and last frames sampled
     assert lo == pytest.approx(0.55, abs=1e-3) and hi == pytest.approx(5.75, abs=1e-3)
     assert info["gaps"] == []
-    # all 6 frames are sampled; frame 3 has no depth and is skipped
-    assert info["skipped"] == 1 and "depth000003.png" in info["skipped_examples"][0]["reason"]
+    # frame 3 has no depth: left out of the source (on_error skip) and reported as missing
+    assert info["missing_files"] == 1 and "depth000003.png" in str(info["missing_examples"][0])
 
 
 def test_inspect_reports_config_errors(tmp_path: Path, capsys) -> None:

@@ -8,21 +8,23 @@ import json
 import cv2
 import numpy as np
 import pytest
+from test_sources_replica import same_objects
 
 from gsg_core.cli.main import main
 from gsg_core.errors import ConfigError, SourceError
+from gsg_core.evaluation.retrieval import load_queries
 from gsg_core.ground_truth import (
-    DEPTH_SCALE,
-    RetrievalQuery,
     SceneChange,
     SceneGroundTruth,
     SceneObject,
     SemanticPoints,
     make_queries,
+)
+from gsg_core.io.replica import (
+    DEPTH_SCALE,
     read_changes_json,
     read_ground_truth,
     read_objects_json,
-    read_queries_jsonl,
     read_semantic_points,
     read_traj,
     write_changes_json,
@@ -90,10 +92,14 @@ def test_readers_round_trip(tmp_path):
     np.testing.assert_array_equal(sb.points, sp.points)
     assert sb.object_ids.dtype == np.int32 and sb.class_names == ["background", "cup"]
     qs = make_queries(SceneGroundTruth(objs))
-    assert RetrievalQuery("the cup on the table", "hierarchical", [2]) in qs
-    assert RetrievalQuery("the table", "simple", [1]) in qs
+    made = [(q.query, q.type, q.targets) for q in qs]
+    assert ("the cup on the table", "hierarchical", [2]) in made
+    assert ("the table", "simple", [1]) in made
     write_queries_jsonl(tmp_path / "q.jsonl", qs)
-    assert read_queries_jsonl(tmp_path / "q.jsonl") == qs
+    back = load_queries(tmp_path / "q.jsonl")  # what gsg eval retrieval reads
+    assert [(q.query, q.type, list(q.targets), q.line) for q in back] == [
+        (q.query, q.type, q.targets, k) for k, q in enumerate(qs, 1)
+    ]
 
 
 def test_malformed_files_name_the_file(tmp_path):
@@ -135,7 +141,7 @@ def test_layout_on_disk(written):
     gt = read_ground_truth(b)
     ids = {o.id for o in gt.objects}
     assert all((c.object_id in ids) == (c.type != "disappear") for c in changes)
-    for q in read_queries_jsonl(a / "queries.jsonl"):
+    for q in load_queries(a / "queries.jsonl"):
         assert q.targets and q.type in ("hierarchical", "simple")
 
 
@@ -177,6 +183,19 @@ def test_replica_source_reads_synth_output_frame_exact(written):
             np.testing.assert_allclose(fr.pose, fs.gt_pose, atol=1e-12)
             np.testing.assert_array_equal(fr.instance_ids, fs.instance_ids)
             assert fr.instance_labels == fs.instance_labels
+        # the ground truth read back through the replica source is the synthetic source's
+        gr, gs = rep.ground_truth(), syn.ground_truth()
+        assert same_objects(gr.objects, gs.objects) and gr.support == gs.support
+        for f in ("points", "object_ids", "labels"):
+            np.testing.assert_array_equal(getattr(gr.semantic, f), getattr(gs.semantic, f))
+        assert gr.semantic.class_names == gs.semantic.class_names
+        assert [(c.type, c.object_id, c.label) for c in gr.changes] == [
+            (c.type, c.object_id, c.label) for c in gs.changes
+        ]
+        for cr, cs in zip(gr.changes, gs.changes, strict=True):
+            for f in ("before_center", "after_center"):
+                a, b = getattr(cr, f), getattr(cs, f)
+                assert (a is None and b is None) or np.array_equal(a, b)
 
 
 def test_gsg_synth_cli(tmp_path, capsys):

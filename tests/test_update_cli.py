@@ -85,8 +85,8 @@ WITHIN = [*SCENE, "--set", "source.frames=8", "--set", "source.visit=both",
 
 @pytest.mark.slow
 def test_run_detects_changes_within_one_sequence(tmp_path, capsys):
-    from gsg_core.run import resolve_run_config
     from gsg_core.pipeline import build_one
+    from gsg_core.run import resolve_run_config
 
     m = tmp_path / "m"
     args = ["-q", "run", *WITHIN, "--set", "update.detect_changes=true", "--out", str(m), "--json"]

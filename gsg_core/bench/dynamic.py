@@ -53,10 +53,9 @@ def run_scene(
 ) -> dict[str, Any]:
     """Map visit 1, update with visit 2, match the events; one scene's numbers."""
     from gsg_core.config import load_run_config
-    from gsg_core.run import run_update
     from gsg_core.io.synth import source_ground_truth
-    from gsg_core.run import run_mapping
     from gsg_core.pipeline import build
+    from gsg_core.run import run_mapping, run_update
 
     vis = max(10, round(200 * width * height / (320 * 240)))  # delta_pix scaled to the image
     base = [

@@ -19,12 +19,13 @@ import torch
 
 from gsg_core.config import RunConfig, from_dict
 from gsg_core.evaluation.graph import evaluate_graph
-from gsg_core.evaluation.retrieval import GtObject, QuerySpec, evaluate_retrieval
+from gsg_core.evaluation.retrieval import QuerySpec, evaluate_retrieval
 from gsg_core.gaussians import Gaussians, MapObject, ObjectTable
 from gsg_core.graph.classify import classify_objects
 from gsg_core.graph.retrieval import MODES, query_map_from_graph
 from gsg_core.graph.scene_graph import build_scene_graph
 from gsg_core.ground_truth import SceneGroundTruth, make_queries
+from gsg_core.interfaces import Embedder
 from gsg_core.pipeline import build_one
 from gsg_core.registry import Registry, default_registry
 
@@ -40,7 +41,7 @@ def seen_only(gt: SceneGroundTruth) -> SceneGroundTruth:
     return SceneGroundTruth(objs, sup, gt.semantic, gt.changes)
 
 
-def oracle_map(gt: SceneGroundTruth, embedder) -> tuple[ObjectTable, Gaussians]:
+def oracle_map(gt: SceneGroundTruth, embedder: Embedder) -> tuple[ObjectTable, Gaussians]:
     """Objects (true labels, embedded; no category yet) and one Gaussian per surface point.
     ``gt`` should be :func:`seen_only`'s."""
     if gt.semantic is None:
@@ -56,11 +57,6 @@ def oracle_map(gt: SceneGroundTruth, embedder) -> tuple[ObjectTable, Gaussians]:
         table.objects[o.id] = MapObject(o.id, f.astype(np.float32), 1, Counter({o.label: 1}))
     table.next_id = max(table.ids(), default=0) + 1
     return table, gauss
-
-
-def _gt_objects(gt: SceneGroundTruth) -> dict[int, GtObject]:
-    return {o.id: GtObject(o.id, o.label, o.category, o.parent, o.center, o.bbox_min, o.bbox_max)
-            for o in gt.objects}  # fmt: skip
 
 
 def bench_graph(
@@ -90,7 +86,7 @@ def bench_graph(
         classify_objects(table, llm)
         g = build_scene_graph(table, gauss, config.graph)
         qm = query_map_from_graph(g, {o.id: o.feature for o in table}, f"synthetic seed {s}")
-        gobj = _gt_objects(gt)
+        gobj = gt.by_id()
         ev = evaluate_graph(qm, gobj, {i: i for i in gobj})
         queries = [QuerySpec(q.query, q.type, tuple(q.targets), k)
                    for k, q in enumerate(make_queries(gt), 1)]  # fmt: skip

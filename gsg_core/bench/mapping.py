@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from gsg_core.mapping.mapper import peak_rss_mb
+from gsg_core.run import peak_rss_mb
 
 log = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-"""Renderer benchmark: the standard scene of issue 4 and the timing of forward and forward+backward.
+"""Renderer benchmark: a standard scene and the timing of forward and forward+backward.
 
 Standard scene (seeded, so that everyone renders the same one), built at the 640x480 reference
 camera (fx = fy = 512) in camera coordinates and drawn in this order from ``torch.Generator``
@@ -30,7 +30,7 @@ import torch
 from gsg_core.errors import ConfigError
 from gsg_core.gaussians import Gaussians
 from gsg_core.geometry import se3_exp
-from gsg_core.rendering import ALL_OUTPUTS, RenderOutput
+from gsg_core.rendering import ALL_OUTPUTS, Renderer, RenderOutput
 from gsg_core.types import Camera
 
 REF_W, REF_H = 640, 480
@@ -108,7 +108,7 @@ def _loss(out: RenderOutput, weights: list[torch.Tensor]) -> torch.Tensor:
 
 
 def bench_render(
-    renderer: Any, n: int, width: int, height: int, repeats: int = 5, seed: int = 0
+    renderer: Renderer, n: int, width: int, height: int, repeats: int = 5, seed: int = 0
 ) -> RenderBenchResult:
     """Time ``renderer`` (a Renderer from the registry) on the standard scene."""
     if repeats < 1:

@@ -14,7 +14,7 @@ embedder), classify the objects with the configured LLM plugin, build the scene 
 the scene's descriptive queries in every retrieval mode. Reports category accuracy, 'on'-edge
 precision/recall and R@1/2/3 per mode and query type, pooled over the scenes.
 
-Targets (issue: scene graph): category accuracy >= 0.95 with rules, 'on' precision and recall
+Targets: category accuracy >= 0.95 with rules, 'on' precision and recall
 >= 0.95, hierarchical R@1 >= 0.9 on the hierarchical queries.
 
 Example:

@@ -29,8 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from gsg_core.evaluation.semseg import evaluate_semseg
-    from gsg_core.ground_truth import read_semantic_points
     from gsg_core.io.map_render import map_config
+    from gsg_core.io.replica import read_semantic_points
     from gsg_core.io.store import load_map
     from gsg_core.pipeline import build_one
 

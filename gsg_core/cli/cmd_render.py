@@ -33,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from gsg_core.io.map_render import check_out_file
+
+    check_out_file(args.out)
     if args.map == "graph" and args.graph_map is not None:
         try:
             from gsg_core.graph.graph_plot import render_graph_png

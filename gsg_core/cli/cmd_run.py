@@ -21,8 +21,9 @@ Examples:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_config_args(p)
-    p.add_argument("--out", metavar="DIR", help="map directory to write (default: out/map, or the "
-                   "resumed map itself with --resume)")  # fmt: skip
+    p.add_argument("--out", metavar="DIR", help="map directory to write: a new or empty folder or "
+                   "a gsg map, which is replaced (default: out/map, or the resumed map itself "
+                   "with --resume)")  # fmt: skip
     p.add_argument("--checkpoint-every", type=int, metavar="N",
                    help="save the map every N mapped frames (overrides mapping.checkpoint_every)")  # fmt: skip
     p.add_argument("--resume", metavar="MAP", help="continue from a saved map (skips the frames "
@@ -31,6 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from gsg_core.io.outputs import check_output, output_lock, source_paths
     from gsg_core.logs import progress
     from gsg_core.run import resolve_run_config, run_mapping, summary_dict
 
@@ -41,7 +43,10 @@ def run(args: argparse.Namespace) -> int:
         overrides.append(f"mapping.checkpoint_every={args.checkpoint_every}")
     config = resolve_run_config(args.config, overrides, args.resume)
     out = args.out or args.resume or "out/map"
-    res = run_mapping(config, out, resume=args.resume, progress=progress)
+    resumed = [("the resumed map --resume", args.resume)] if args.resume else []
+    check_output(out, sources=source_paths(config), inputs=resumed)
+    with output_lock(out):
+        res = run_mapping(config, out, resume=args.resume, progress=progress)
     summary = summary_dict(res)
     if args.json:
         emit_json(summary)

@@ -10,7 +10,9 @@ from gsg_core.io.frames import inspect_source, load_source
 HELP = "show frame count, resolution, intrinsics, depth range and poses of a source"
 DESCRIPTION = """Open the run config's frame source and report what a run would see: frame count,
 resolution, intrinsics, depth scale, the depth range of a few frames, the first and last pose, the
-pose source, timestamp gaps and skipped frames. Only the source section of the config is read.
+pose source, timestamp gaps, frames that miss a colour or depth file, and skipped frames. Only the
+source section of the config is read. With source.on_error=raise (the default) a frame that misses
+a file is an error that names it, as in a run; with skip it is listed here and left out.
 
 Example:
   gsg sources inspect --set source.type=replica --set source.path=data/room0 --json
@@ -40,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
         emit_json(info)
         return 0
     for key, value in info.items():
-        if key in ("depth", "skipped_examples", "first_pose", "last_pose"):
+        if key in ("depth", "skipped_examples", "missing_examples", "first_pose", "last_pose"):
             continue
         print(f"{key:>20}: {value}")
     for key in ("first_pose", "last_pose"):
@@ -51,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
             f"{d.get('min', 0):.3f} .. {d.get('max', 0):.3f} m" if "min" in d else "no valid depth"
         )
         print(f"{'depth':>20}: frame {d['index']}: {rng}, {100 * d['valid_fraction']:.0f}% valid")
+    for m in info.get("missing_examples", []):
+        print(f"{'missing':>20}: {m['frame']}: {m['file']}")
     for s in info.get("skipped_examples", []):
         print(f"{'skipped':>20}: {s['frame']}: {s['reason']}")
     return 0

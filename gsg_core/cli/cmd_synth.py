@@ -32,7 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--preset", default="medium", choices=["small", "medium", "large"], help="scene size"
     )
     p.add_argument("--seed", type=int, default=0, help="scene seed")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder of the first visit")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder of the first visit: "
+                   "a new or empty folder or one gsg synth wrote, which is replaced")  # fmt: skip
     p.add_argument(
         "--frames", type=int, default=None, help="frames per visit (default: the source's)"
     )
@@ -68,6 +69,9 @@ def _options(args: argparse.Namespace) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from contextlib import ExitStack
+
+    from gsg_core.io.outputs import check_output, output_lock
     from gsg_core.io.synth import synthesize
 
     edits = {
@@ -76,7 +80,15 @@ def run(args: argparse.Namespace) -> int:
         "appear": args.appear,
         "move_assets": args.move_assets,
     }
-    res = synthesize(_options(args), args.out, args.changed_out, edits)
+    outs = [("--out", args.out, [])]
+    if args.changed_out is not None:
+        outs.append(("--changed-out", args.changed_out, [("the output --out", args.out)]))
+    for flag, path, others in outs:
+        check_output(path, flag=flag, kind="synth", sources=others)
+    with ExitStack() as locks:
+        for _, path, _ in outs:
+            locks.enter_context(output_lock(path))
+        res = synthesize(_options(args), args.out, args.changed_out, edits)
     seqs = [s for s in (res.before, res.after) if s is not None]
     rows = [
         {

@@ -23,17 +23,22 @@ Examples:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("map", metavar="MAP", help="the saved map to update")
     add_config_args(p)
-    p.add_argument("--out", metavar="MAP2", required=True, help="where to write the updated map")
+    p.add_argument("--out", metavar="MAP2", required=True, help="where to write the updated map: a "
+                   "new or empty folder or a gsg map, which is replaced (MAP itself: in place)")  # fmt: skip
     add_json_arg(p)
 
 
 def run(args: argparse.Namespace) -> int:
     from gsg_core.config import load_run_config
-    from gsg_core.run import run_update
+    from gsg_core.io.outputs import check_output, output_lock, source_paths
     from gsg_core.logs import progress
+    from gsg_core.run import run_update
 
     config = load_run_config(args.config, args.overrides)
-    res = run_update(config, args.map, args.out, progress=None if args.json else progress)
+    # MAP2 may be MAP itself: run_update reads MAP completely before its first save
+    check_output(args.out, sources=source_paths(config), inputs=[("the input map MAP", args.map)])
+    with output_lock(args.out):
+        res = run_update(config, args.map, args.out, progress=None if args.json else progress)
     if args.json:
         emit_json({**res.summary(), "changes": [e.to_json() for e in res.events]})
         return 0

@@ -14,12 +14,12 @@ from __future__ import annotations
 
 from collections import Counter
 
-from gsg_core.evaluation.retrieval import GtObject
 from gsg_core.graph.retrieval import QueryMap
 from gsg_core.graph.scene_graph import on_edges
+from gsg_core.ground_truth import SceneObject
 
 
-def evaluate_graph(qm: QueryMap, gt: dict[int, GtObject], match: dict[int, int]) -> dict:
+def evaluate_graph(qm: QueryMap, gt: dict[int, SceneObject], match: dict[int, int]) -> dict:
     """Category accuracy and on-edge precision/recall (see the module docstring)."""
     cats = dict(zip((int(i) for i in qm.ids), qm.categories, strict=True))
     confusion: Counter = Counter()

@@ -22,7 +22,9 @@ import numpy as np
 import torch
 
 from gsg_core.gaussians import Gaussians
+from gsg_core.interfaces import FrameSource
 from gsg_core.metrics import psnr, ssim
+from gsg_core.rendering import Renderer
 from gsg_core.types import Frame
 
 
@@ -63,7 +65,7 @@ def _lpips_model() -> Any:
 
 
 def view_metrics(
-    renderer: Any, gaussians: Gaussians, frame: Frame, lpips_model: Any = None
+    renderer: Renderer, gaussians: Gaussians, frame: Frame, lpips_model: Any = None
 ) -> dict[str, float]:
     """psnr, ssim, depth_l1 (and lpips) of one view."""
     pose = frame.gt_pose if frame.gt_pose is not None else frame.pose
@@ -94,9 +96,9 @@ def _average(rows: list[dict[str, float]], frames: list[int]) -> ViewSetMetrics:
 
 
 def evaluate_recon(
-    renderer: Any,
+    renderer: Renderer,
     gaussians: Gaussians,
-    source: Any,
+    source: FrameSource,
     *,
     frames_seen: int,
     holdout_every: int,

@@ -19,8 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from gsg_core.errors import ConfigError, LLMError, MapFormatError
+from gsg_core.errors import ConfigError, LLMError
 from gsg_core.graph.retrieval import MODES, QueryMap, RetrievalConfig, retrieve
+from gsg_core.ground_truth import SceneObject
+from gsg_core.interfaces import Embedder, LLMClassifier
+from gsg_core.io.replica import read_objects_json
 
 log = logging.getLogger(__name__)
 
@@ -35,19 +38,6 @@ class QuerySpec:
     type: str
     targets: tuple[int | str, ...]
     line: int
-
-
-@dataclass(frozen=True)
-class GtObject:
-    """A ground-truth object (instances/objects.json of a synthetic scene)."""
-
-    id: int
-    label: str
-    category: str | None
-    parent: int | None
-    center: np.ndarray
-    bbox_min: np.ndarray
-    bbox_max: np.ndarray
 
 
 def load_queries(path: str | Path) -> list[QuerySpec]:
@@ -77,34 +67,13 @@ def load_queries(path: str | Path) -> list[QuerySpec]:
     return out
 
 
-def load_ground_truth(path: str | Path) -> dict[int, GtObject]:
-    """``{"<id>": {"label", "category", "parent", "center", "bbox_min", "bbox_max"}}``."""
-    p = Path(path)
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise MapFormatError(f"ground-truth objects {p}: cannot read: {exc}") from None
-    if not isinstance(data, dict):
-        raise MapFormatError(f"{p}: expected an object of id -> object")
-    out = {}
-    for k, v in data.items():
-        try:
-            out[int(k)] = GtObject(
-                int(k),
-                str(v["label"]),
-                v.get("category"),
-                None if v.get("parent") is None else int(v["parent"]),
-                np.asarray(v["center"], dtype=np.float64),
-                np.asarray(v["bbox_min"], dtype=np.float64),
-                np.asarray(v["bbox_max"], dtype=np.float64),
-            )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise MapFormatError(f"{p}: object {k!r}: {type(exc).__name__}: {exc}") from None
-    return out
+def load_ground_truth(path: str | Path) -> dict[int, SceneObject]:
+    """The objects of an ``instances/objects.json`` by id (:func:`read_objects_json`)."""
+    return {o.id: o for o in read_objects_json(path)}
 
 
 def match_ground_truth(
-    gt: dict[int, GtObject], qm: QueryMap, margin: float = 0.1
+    gt: dict[int, SceneObject], qm: QueryMap, margin: float = 0.1
 ) -> dict[int, int]:
     """Ground-truth id -> map object id: the map object with the same label whose centre lies in
     the ground-truth box grown by ``margin`` (m), nearest to its centre. Unmatched ids are left
@@ -152,8 +121,8 @@ def evaluate_retrieval(
     qm: QueryMap,
     queries: Sequence[QuerySpec],
     modes: Sequence[str],
-    embedder=None,
-    llm=None,
+    embedder: Embedder | None = None,
+    llm: LLMClassifier | None = None,
     cfg: RetrievalConfig | None = None,
     gt_match: dict[int, int] | None = None,
     ks: Sequence[int] = KS,

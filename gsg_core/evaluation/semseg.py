@@ -21,6 +21,7 @@ import numpy as np
 from gsg_core.errors import ShapeError
 from gsg_core.gaussians import Gaussians, ObjectTable
 from gsg_core.ground_truth import SemanticPoints
+from gsg_core.interfaces import Embedder
 
 PROMPT = "an image of {}"
 
@@ -38,7 +39,7 @@ class ClassAssignment:
 
 
 def assign_classes(
-    objects: ObjectTable, class_names: list[str], embedder: Any = None
+    objects: ObjectTable, class_names: list[str], embedder: Embedder | None = None
 ) -> ClassAssignment:
     """Step 1 of the protocol (module docstring)."""
     ids = objects.ids()
@@ -124,7 +125,10 @@ def confusion_metrics(
 
 
 def evaluate_semseg(
-    gaussians: Gaussians, objects: ObjectTable, gt: SemanticPoints, embedder: Any = None
+    gaussians: Gaussians,
+    objects: ObjectTable,
+    gt: SemanticPoints,
+    embedder: Embedder | None = None,
 ) -> dict[str, Any]:
     """The whole protocol (module docstring) -> metrics as plain data."""
     assign = assign_classes(objects, gt.class_names, embedder)

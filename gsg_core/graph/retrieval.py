@@ -37,6 +37,7 @@ from gsg_core.graph.scene_graph import (
     parent,
 )
 from gsg_core.interfaces import (
+    Embedder,
     LLMClassifier,
     ObjectChooser,
     ObjectSummary,
@@ -333,7 +334,7 @@ def _hit(qm: QueryMap, r: int, score: float, via: str) -> Hit:
     )
 
 
-def _embed(embedder, texts: Sequence[str], qm: QueryMap) -> np.ndarray:
+def _embed(embedder: Embedder, texts: Sequence[str], qm: QueryMap) -> np.ndarray:
     """[len(texts), D] normalised text features; ShapeError if D differs from the map's."""
     t = np.asarray(embedder.embed_text(list(texts)), dtype=np.float32)
     if t.ndim != 2 or t.shape[0] != len(texts):
@@ -362,13 +363,13 @@ def semantic_scores(qm: QueryMap, text_feature: np.ndarray) -> np.ndarray:
     return qm.features @ text_feature
 
 
-def retrieve_semantic(qm: QueryMap, query: str, top_k: int, embedder) -> list[Hit]:
+def retrieve_semantic(qm: QueryMap, query: str, top_k: int, embedder: Embedder) -> list[Hit]:
     s = semantic_scores(qm, _embed(embedder, [query], qm)[0])
     return [_hit(qm, r, s[r], "semantic") for r in _ranked(qm, s)[:top_k]]
 
 
 def retrieve_hierarchical(
-    qm: QueryMap, parsed: ParsedQuery, top_k: int, embedder, cfg: RetrievalConfig
+    qm: QueryMap, parsed: ParsedQuery, top_k: int, embedder: Embedder, cfg: RetrievalConfig
 ) -> tuple[list[Hit], str]:
     """(hits, note): anchors among parents, then targets among their children (module doc)."""
     if parsed.anchor is None or parsed.relation != "on":
@@ -404,7 +405,7 @@ def retrieve_hierarchical(
     return hits, ""
 
 
-def retrieve_llm(qm: QueryMap, query: str, top_k: int, llm) -> list[Hit]:
+def retrieve_llm(qm: QueryMap, query: str, top_k: int, llm: LLMClassifier | None) -> list[Hit]:
     if not isinstance(llm, ObjectChooser):
         raise LLMError(
             f"llm plugin {type(llm).__name__} cannot choose objects (--mode llm needs an LLM "
@@ -421,7 +422,7 @@ def retrieve_llm(qm: QueryMap, query: str, top_k: int, llm) -> list[Hit]:
     return [_hit(qm, qm.row[i], 1.0 / (k + 1), "llm") for k, i in enumerate(seen[:top_k])]
 
 
-def parse_query(query: str, llm, cfg: RetrievalConfig) -> ParsedQuery:
+def parse_query(query: str, llm: LLMClassifier | None, cfg: RetrievalConfig) -> ParsedQuery:
     """Target/anchor split by the LLM plugin (when it can and cfg says so), else by the rules."""
     if cfg.parser == "auto" and llm is not None and isinstance(llm, QueryParser):
         return llm.parse_query(query)
@@ -433,8 +434,8 @@ def retrieve(
     query: str,
     mode: Mode = "hierarchical",
     top_k: int = 3,
-    embedder=None,
-    llm=None,
+    embedder: Embedder | None = None,
+    llm: LLMClassifier | None = None,
     cfg: RetrievalConfig | None = None,
 ) -> RetrievalResult:
     """Ranked objects for ``query``. ``embedder`` is needed by semantic/hierarchical, ``llm`` by

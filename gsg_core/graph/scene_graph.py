@@ -1,4 +1,4 @@
-"""The multi-layer scene graph (issue: scene graph, LLM classifiers, retrieval).
+"""The multi-layer scene graph.
 
 Layers: one room node (id 0, the background's object id), the Assets and Standalone objects in the
 room, and the Ordinary objects on the Assets. It is a ``networkx.DiGraph`` whose edges point from
@@ -77,6 +77,22 @@ class GraphConfig:
     """Label of the room node."""
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     """Parameters of the retrieval modes (``gsg query``, ``gsg eval retrieval``)."""
+
+    def __post_init__(self) -> None:
+        from gsg_core.errors import ConfigError
+
+        for name in ("on_height_band", "below_tolerance", "footprint_margin"):
+            if not 0.0 <= getattr(self, name) < math.inf:
+                raise ConfigError(f"graph.{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 < self.support_radius < math.inf:
+            raise ConfigError(f"graph.support_radius must be > 0, got {self.support_radius}")
+        r = self.retrieval
+        if not 0.0 <= r.anchor_margin < math.inf:
+            raise ConfigError(f"graph.retrieval.anchor_margin must be >= 0, got {r.anchor_margin}")
+        if not -1.0 <= r.min_anchor_score <= 1.0:
+            raise ConfigError(
+                f"graph.retrieval.min_anchor_score must be in [-1, 1], got {r.min_anchor_score}"
+            )
 
 
 def _vec(a: np.ndarray) -> list[float] | None:

@@ -10,10 +10,11 @@ from __future__ import annotations
 import bisect
 import logging
 import math
-from collections.abc import Iterator, Sequence
+from collections import Counter
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Any, Literal, Optional
 
 import numpy as np
 
@@ -46,18 +47,23 @@ class FrameOptions:
     it with a warning and count it."""
 
     def __post_init__(self) -> None:
+        """Range checks of the common options, and of ``fps`` in the source configs that have one
+        (file layouts without timestamps make them from it; a camera streams at it)."""
         if self.stride < 1:
-            raise ConfigError(f"stride must be >= 1, got {self.stride}")
+            raise ConfigError(f"source.stride must be >= 1, got {self.stride}")
         if self.start < 0:
-            raise ConfigError(f"start must be >= 0, got {self.start}")
+            raise ConfigError(f"source.start must be >= 0, got {self.start}")
         if self.end is not None and self.end <= self.start:
-            raise ConfigError(f"end ({self.end}) must be greater than start ({self.start})")
+            raise ConfigError(f"source.end ({self.end}) must be greater than start ({self.start})")
         if self.resize is not None and (self.resize[0] <= 0 or self.resize[1] <= 0):
-            raise ConfigError(f"resize must be positive (width, height), got {self.resize}")
+            raise ConfigError(f"source.resize must be positive (width, height), got {self.resize}")
         if not (self.downscale > 0 and math.isfinite(self.downscale)):
-            raise ConfigError(f"downscale must be a positive number, got {self.downscale}")
-        if self.depth_trunc < 0:
-            raise ConfigError(f"depth_trunc must be >= 0, got {self.depth_trunc}")
+            raise ConfigError(f"source.downscale must be a positive number, got {self.downscale}")
+        if not self.depth_trunc >= 0:
+            raise ConfigError(f"source.depth_trunc must be >= 0, got {self.depth_trunc}")
+        fps = getattr(self, "fps", None)
+        if fps is not None and not (fps > 0 and math.isfinite(fps)):
+            raise ConfigError(f"source.fps must be > 0, got {fps}")
 
 
 PoseMode = Literal["ground_truth", "odometry", "none"]
@@ -78,6 +84,14 @@ def output_size(width: int, height: int, opts: FrameOptions) -> tuple[int, int]:
     if opts.downscale != 1.0:
         return max(1, round(width / opts.downscale)), max(1, round(height / opts.downscale))
     return width, height
+
+
+def output_camera(native: Camera, opts: FrameOptions) -> Camera:
+    """The camera of the frames a source yields: ``native`` (the camera at the recorded size,
+    after undistortion when enabled, which keeps K) with its intrinsics scaled to
+    :func:`output_size`; ``native`` itself when the size does not change."""
+    w, h = output_size(native.width, native.height, opts)
+    return native if (w, h) == (native.width, native.height) else native.resized(w, h)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -329,8 +343,8 @@ def finish_frame(
         rgb, depth = undistort_pair(rgb, depth, native.K, dist)
         if ids is not None:
             ids = undistort_nearest(ids, native.K, dist)
-    w, h = output_size(native.width, native.height, opts)
-    camera = native if (w, h) == (native.width, native.height) else native.resized(w, h)
+    camera = output_camera(native, opts)
+    w, h = camera.width, camera.height
     rgb = resize_color(rgb, w, h)
     depth = resize_nearest(depth, w, h)
     if ids is not None:
@@ -365,6 +379,19 @@ def assign_pose(gt: np.ndarray | None, mode: PoseMode, raw: RawFrame) -> RawFram
 
 # ---------------------------------------------------------------------------------------------
 # the loop shared by file-based datasets
+
+
+def frame_numbers(*kinds: Mapping[int, Path]) -> list[int]:
+    """Sorted frame numbers that have a file of any of these kinds ({number: path} of the colour
+    images, of the depth images, ...): a number with a depth image but no colour image is a frame
+    whose colour image is missing, not a frame that does not exist."""
+    return sorted(set().union(*kinds))
+
+
+def common_suffix(paths: Iterable[Path], default: str = ".png") -> str:
+    """The most frequent file suffix among ``paths`` (to name the file a missing frame lacks)."""
+    counts = Counter(p.suffix for p in paths)
+    return counts.most_common(1)[0][0] if counts else default
 
 
 @dataclass
@@ -420,6 +447,37 @@ class IndexedSource:
     def item_name(self, item) -> str:
         return str(item)
 
+    def frame_label(self, item) -> str:
+        """Short name of an item in messages about its files: ``frame N``."""
+        number = getattr(item, "number", None)
+        return f"frame {number}" if number is not None else self.item_name(item)
+
+    def _drop_incomplete(self, files: Callable[[Any], Mapping[str, Path]], what: str) -> None:
+        """Leave the frames that miss a file out of ``self.items``; ``files(item)`` maps a kind
+        ("colour image", "depth image") to the file the frame needs. on_error raise: one
+        SourceError naming the frames and their missing files; skip: a warning per frame, which
+        ``self.skips`` counts. ``self.missing`` lists (frame label, missing file) for inspect."""
+        self.missing: list[tuple[str, Path]] = []
+        kept, reasons = [], []
+        for item in self.items:
+            lacks = [(kind, p) for kind, p in files(item).items() if not p.is_file()]
+            if not lacks:
+                kept.append(item)
+                continue
+            label = self.frame_label(item)
+            self.missing.append((label, lacks[0][1]))
+            reasons.append((label, ", ".join(f"{kind} not found: {p}" for kind, p in lacks)))
+            if self.opts.on_error == "skip":
+                self.skips.add(*reasons[-1])
+        if reasons and self.opts.on_error == "raise":
+            listed = "; ".join(f"{label}: {why}" for label, why in reasons[:5])
+            more = f"; and {len(reasons) - 5} more" if len(reasons) > 5 else ""
+            raise SourceError(
+                f"{what}: {len(reasons)} frame(s) in {self.root} miss a file: {listed}{more} "
+                "(source.on_error=skip leaves them out)"
+            )
+        self.items = kept
+
     def load(self, item) -> RawFrame:  # pragma: no cover - abstract
         raise NotImplementedError
 
@@ -428,12 +486,7 @@ class IndexedSource:
 
     @property
     def camera(self) -> Camera:
-        w, h = output_size(self.native.width, self.native.height, self.opts)
-        return (
-            self.native
-            if (w, h) == (self.native.width, self.native.height)
-            else self.native.resized(w, h)
-        )
+        return output_camera(self.native, self.opts)
 
     def item_time(self, item) -> float:
         """Timestamp of an item without reading its images."""
@@ -496,15 +549,11 @@ def load_source(
     Returns (plugin name, options, source). Other sections are not resolved, so inspecting or
     recording a source does not need the detector/renderer plugins of a full run.
     """
-    from gsg_core.config import DEFAULT_TYPES, apply_overrides, from_dict, read_yaml
+    from gsg_core.config import DEFAULT_TYPES, config_data, from_dict
     from gsg_core.registry import default_registry
 
     reg = registry or default_registry()
-    data = read_yaml(path) if path is not None else {}
-    origin = str(path) if path is not None else "<defaults>"
-    if overrides:
-        data = apply_overrides(data, list(overrides))
-        origin += " + --set"
+    data, origin = config_data(path, overrides)
     body = data.get("source") or {}
     if not isinstance(body, dict):
         raise ConfigError(f"{origin}: source: expected a mapping with 'type', got {body!r}")
@@ -532,7 +581,8 @@ def _pose_summary(pose: np.ndarray | None) -> dict | None:
 
 def inspect_source(source, sample: int = 5) -> dict:
     """What a run would see: count, size, intrinsics, depth scale, depth range of ``sample``
-    frames, first/last pose, pose source, timestamp gaps and skipped frames.
+    frames, first/last pose, pose source, timestamp gaps, frames that miss a file (a source's
+    ``missing``) and skipped frames.
 
     Indexed datasets are sampled evenly without reading every image; streams (mcap, cameras)
     read their first ``sample`` frames.
@@ -552,7 +602,8 @@ def inspect_source(source, sample: int = 5) -> dict:
         info["native_resolution"] = [native.width, native.height]
     frames: list[Frame] = []
     if isinstance(source, IndexedSource):
-        picks = sorted({round(i * (n - 1) / max(sample - 1, 1)) for i in range(min(sample, n))})
+        k = min(sample, n)  # evenly spread, the first and the last frame included
+        picks = sorted({round(i * (n - 1) / max(k - 1, 1)) for i in range(k)})
         for i in picks:
             frames.extend(source.frames_at([i]))
     else:
@@ -583,6 +634,10 @@ def inspect_source(source, sample: int = 5) -> dict:
         source.index_times() if hasattr(source, "index_times") else [f.timestamp for f in frames]
     )
     info["gaps"] = find_gaps(times)
+    missing = getattr(source, "missing", None)
+    if missing is not None:
+        info["missing_files"] = len(missing)
+        info["missing_examples"] = [{"frame": a, "file": str(b)} for a, b in missing[:10]]
     skips = getattr(source, "skips", None)
     if skips is not None:
         info["skipped"] = skips.count

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from gsg_core.codebook import instance_feature
-from gsg_core.errors import ConfigError, ShapeError, SourceError
+from gsg_core.errors import ConfigError, MapFormatError, ShapeError, SourceError
 from gsg_core.gaussians import Gaussians
 from gsg_core.types import Camera, Frame
 
@@ -21,25 +21,28 @@ Mode = Literal["color", "depth", "objects"]
 def map_config(map_dir: str | Path, config_path: str | Path | None, overrides: list[str]) -> Any:
     """The RunConfig to use with a saved map: ``config_path`` if given, else the map's own
     resolved config; ``--set`` overrides on top. A renderer recorded in the map that is not
-    available here is replaced by ``auto``."""
-    from gsg_core.config import apply_overrides, load_run_config, resolve
-    from gsg_core.io.store import read_manifest
+    available here is replaced by ``auto``. A manifest without a config (the map's source is then
+    unknown) is a MapFormatError unless ``config_path`` is given."""
+    from gsg_core.config import load_run_config
+    from gsg_core.io.store import MANIFEST, read_manifest
     from gsg_core.registry import default_registry
 
     if config_path is not None:
         return load_run_config(config_path, overrides)
     reg = default_registry()
     data = dict(read_manifest(map_dir).config)
+    if not data:
+        raise MapFormatError(
+            f"{Path(map_dir) / MANIFEST}: key 'config' is missing or empty, so the source the map "
+            "was built from is unknown; give its run config with -c FILE"
+        )
     r = data.get("renderer") or {}
     name = r.get("type", "auto")
     if name != "auto" and (name not in reg.names("renderer")
                            or not reg.get("renderer", name).available().ok):  # fmt: skip
         data["renderer"] = {"type": "auto"}
-    origin = f"{map_dir}/manifest.json"
-    if overrides:
-        data = apply_overrides(data, overrides)
-        origin += " + --set"
-    return resolve(data, reg, origin)
+    return load_run_config(None, overrides, reg, base=data,
+                           base_origin=f"{map_dir}/manifest.json")  # fmt: skip
 
 
 def frames_at(source: Any, indices: set[int] | None = None) -> Iterator[Frame]:
@@ -110,10 +113,19 @@ def render_picture(
     return rgb
 
 
+def check_out_file(path: str | Path, option: str = "--out") -> Path:
+    """``path`` as a Path; ConfigError naming ``option`` when it is an existing directory."""
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"{option} {p} is a directory, give a file name like {p / 'x.png'}")
+    return p
+
+
 def write_png(path: str | Path, rgb: np.ndarray) -> Path:
     """Write an RGB uint8 image as PNG (atomically)."""
     from gsg_core.io.atomic import atomic_write_bytes
 
+    path = check_out_file(path, "output")
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
     if not ok:
         raise ShapeError(f"cannot encode a PNG of shape {rgb.shape}")

@@ -77,6 +77,19 @@ def write_ply(path: str | Path, g: Gaussians) -> None:
         f.write(rec.tobytes())
 
 
+def _vertex_count(text: str, where: str) -> int:
+    """The count of an ``element vertex N`` header line: a non-negative integer."""
+    try:
+        count = int(text)
+    except ValueError:
+        count = -1
+    if count < 0:
+        raise MapFormatError(
+            f"{where}: 'element vertex {text}': the vertex count must be a non-negative integer"
+        )
+    return count
+
+
 def _parse_header(data: bytes, where: str) -> tuple[int, np.dtype, int]:
     """(vertex count, structured dtype of a vertex, byte offset of the body)."""
     end = data.find(b"end_header")
@@ -86,7 +99,7 @@ def _parse_header(data: bytes, where: str) -> tuple[int, np.dtype, int]:
     if nl < 0:
         raise MapFormatError(f"{where}: header is not terminated by a newline")
     lines = data[:end].decode("ascii", errors="replace").splitlines()
-    fmt = next((ln.split()[1] for ln in lines if ln.startswith("format ")), None)
+    fmt = next((w[1] for w in map(str.split, lines) if len(w) > 1 and w[0] == "format"), None)
     if fmt != "binary_little_endian":
         raise MapFormatError(f"{where}: format must be binary_little_endian, got {fmt!r}")
     count, props, element = None, [], None
@@ -94,10 +107,12 @@ def _parse_header(data: bytes, where: str) -> tuple[int, np.dtype, int]:
         parts = ln.split()
         if not parts:
             continue
+        if parts[0] in ("element", "property") and len(parts) < 3:
+            raise MapFormatError(f"{where}: malformed header line {ln.strip()!r}")
         if parts[0] == "element":
             element = parts[1]
             if element == "vertex":
-                count = int(parts[2])
+                count = _vertex_count(parts[2], where)
             elif count is not None:
                 raise MapFormatError(f"{where}: elements after 'vertex' are not supported")
         elif parts[0] == "property" and element == "vertex":

@@ -10,7 +10,9 @@
                               up where it stopped (not needed to use the map)
 
 A save builds the whole directory beside MAP and swaps it in (gsg_core.io.atomic.atomic_replace_dir),
-so a crash or SIGKILL at any moment leaves the previous complete map (or the new one) in place.
+so a crash or SIGKILL at any moment leaves the previous complete map (or the new one) in place. It
+only replaces a folder that is missing, empty or a gsg map (:func:`map_dir_problem`); reading a
+map first repairs a crash between the two renames of a save.
 """
 
 from __future__ import annotations
@@ -30,9 +32,16 @@ import yaml
 from gsg_core import __version__
 from gsg_core.errors import MapFormatError, ShapeError
 from gsg_core.gaussians import Gaussians, MapObject, ObjectTable, object_extents
-from gsg_core.io.atomic import atomic_replace_dir, recover_dir
+from gsg_core.io.atomic import (
+    INVENTORY,
+    atomic_replace_dir,
+    foreign_problem,
+    inventory_problem,
+    read_marker,
+    recover_dir,
+)
 from gsg_core.io.ply import read_ply, write_ply
-from gsg_core.mapping.keyframes import Keyframe, keyframes_from_arrays, keyframes_to_arrays
+from gsg_core.mapping.keyframes import Keyframe, keyframes_to_arrays, read_keyframes
 
 FORMAT_NAME = "gsg-map"
 FORMAT_VERSION = 1
@@ -45,6 +54,9 @@ GRAPH = "scene_graph.json"
 KEYFRAMES = "keyframes.npz"
 CONFIG = "config.yaml"
 REQUIRED_FILES = (MANIFEST, GAUSSIANS, OBJECTS, FEATURES, GRAPH)
+UNLISTED_MAP_FILES = frozenset({*REQUIRED_FILES, KEYFRAMES, CONFIG, "changes.jsonl"})
+"""The files a map folder without an inventory (gsg_core.io.atomic.INVENTORY) may hold and still
+be recognised as a gsg map by its manifest alone."""
 
 
 @dataclass
@@ -134,7 +146,12 @@ def save_map(
     ``config`` is the resolved run config as plain data (``config_to_dict``); its ``source``
     section is copied into the manifest. ``extra_files`` (file name -> text, e.g.
     ``changes.jsonl``) go into the same directory swap, so they are never out of step with the
-    map. Returns ``path``.
+    map. Returns ``path``; a symlink ``path`` is followed (the map it points to is replaced).
+
+    ``path`` must be missing, an empty folder or a gsg map (:func:`map_dir_problem`), else
+    ConfigError names it and why, and nothing is written. When writing fails (disk full, any
+    OSError), :class:`gsg_core.io.atomic.OutputWriteError` names ``path`` and says the previous
+    map is kept, and it is: the half-written copy is removed.
     """
     path = Path(path)
     reserved = {GAUSSIANS, OBJECTS, FEATURES, GRAPH, CONFIG, KEYFRAMES, MANIFEST}
@@ -176,7 +193,27 @@ def save_map(
         (tmp / MANIFEST).write_text(json.dumps(manifest.to_json(), indent=2, default=_json_default),
                                     encoding="utf-8")  # fmt: skip
 
-    return atomic_replace_dir(path, build)
+    return atomic_replace_dir(path, build, kind=FORMAT_NAME, vet=map_dir_problem, what="map")
+
+
+def map_dir_problem(path: str | Path) -> str | None:
+    """None when the existing folder ``path`` is a gsg map that a save may replace, else why not.
+
+    A map is recognised by its inventory (gsg_core.io.atomic.INVENTORY, kind ``gsg-map``, and
+    nothing under it that the inventory does not list) or, lacking one, by a manifest.json whose
+    ``format`` is ``gsg-map`` in a folder holding only files named in UNLISTED_MAP_FILES.
+    """
+    path = Path(path)
+    why = inventory_problem(path, FORMAT_NAME)
+    if why is None or (path / INVENTORY).exists():
+        return why
+    m, why = read_marker(path, MANIFEST)
+    if m is None:
+        return why
+    if m.get("format") != FORMAT_NAME:
+        return f"its {MANIFEST} does not say format {FORMAT_NAME!r}"
+    return foreign_problem([p.name for p in path.iterdir() if p.name not in UNLISTED_MAP_FILES
+                            or not p.is_file() or p.is_symlink()])  # fmt: skip
 
 
 def _json_default(obj: Any) -> Any:
@@ -203,8 +240,12 @@ def _read_json(p: Path) -> Any:
 
 
 def read_manifest(path: str | Path) -> MapManifest:
-    """Read and check MAP/manifest.json (format name, version, field types)."""
+    """Read and check MAP/manifest.json (format name, version, field types).
+
+    A crash between the two renames of a save is repaired first (gsg_core.io.atomic.recover_dir),
+    so a map is readable right after any crash."""
     path = Path(path)
+    recover_dir(path)
     p = path / MANIFEST
     if not path.is_dir():
         raise MapFormatError(f"{path}: no map here (not a directory)")
@@ -216,6 +257,9 @@ def read_manifest(path: str | Path) -> MapManifest:
     if m.get("format") != FORMAT_NAME:
         raise MapFormatError(f"{p}: format is {m.get('format')!r}, expected {FORMAT_NAME!r}")
     version = m.get("version")
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise MapFormatError(f"{p}: 'version' must be the integer {FORMAT_VERSION}, "
+                             f"got {type(version).__name__} {version!r}")  # fmt: skip
     if version != FORMAT_VERSION:
         newer = isinstance(version, int) and version > FORMAT_VERSION
         hint = " (written by a newer gsg; upgrade gsg)" if newer else ""
@@ -260,8 +304,14 @@ def _parse_objects(p: Path, recs: Any, feats: np.ndarray, manifest: MapManifest)
         labels = r["labels"]
         if not isinstance(labels, dict) or not all(isinstance(v, int) for v in labels.values()):
             raise MapFormatError(f"{where}: 'labels' must map label -> count")
+        n_obs = r["n_obs"]
+        if not isinstance(n_obs, int) or isinstance(n_obs, bool) or n_obs < 0:
+            raise MapFormatError(f"{where}: 'n_obs' must be a non-negative integer, got {n_obs!r}")
+        for k in ("category", "name"):
+            if not isinstance(r.get(k), (str, type(None))):
+                raise MapFormatError(f"{where}: '{k}' must be a string or null, got {r[k]!r}")
         table.objects[oid] = MapObject(
-            id=oid, feature=feats[i].copy(), n_obs=int(r["n_obs"]), label_counts=Counter(labels),
+            id=oid, feature=feats[i].copy(), n_obs=n_obs, label_counts=Counter(labels),
             category=r.get("category"), name=r.get("name"),
         )  # fmt: skip
     return table
@@ -304,16 +354,6 @@ def load_map(path: str | Path, *, keyframes: bool = False) -> SavedMap:
         raise MapFormatError(f"{path / GRAPH}: expected null or a node-link graph with 'nodes'")
     kfs: list[Keyframe] = []
     if keyframes and (path / KEYFRAMES).is_file():
-        try:
-            with np.load(path / KEYFRAMES, allow_pickle=False) as z:
-                kfs = keyframes_from_arrays({k: z[k] for k in z.files}, str(path / KEYFRAMES))
-        except (OSError, ValueError) as exc:
-            raise MapFormatError(f"{path / KEYFRAMES}: cannot read: {exc}") from None
+        kfs = read_keyframes(path / KEYFRAMES)
     return SavedMap(gaussians, objects, graph, manifest, kfs, path)
 
-
-def config_to_dict(config: Any) -> dict[str, Any]:
-    """A RunConfig as plain data (the same body gsg_core.config.write_resolved writes)."""
-    from gsg_core.config import PLUGIN_SECTIONS, core_sections, to_dict
-
-    return {s: to_dict(getattr(config, s)) for s in (*PLUGIN_SECTIONS, *core_sections())}

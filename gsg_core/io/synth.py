@@ -2,7 +2,7 @@
 
 Used by ``gsg synth`` and the benchmarks: a sequence is the ``synthetic`` source plugin built from
 a plain options dict, written in the Replica layout with its ground truth
-(:func:`gsg_core.ground_truth.write_replica_sequence`).
+(:func:`gsg_core.io.replica.write_replica_sequence`).
 """
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ from typing import Any
 
 from gsg_core.config import from_dict
 from gsg_core.errors import ConfigError
-from gsg_core.ground_truth import SceneGroundTruth, WrittenSequence, write_replica_sequence
+from gsg_core.ground_truth import SceneGroundTruth
+from gsg_core.io.replica import WrittenSequence, write_replica_sequence
 from gsg_core.registry import Registry, default_registry
 
 EDIT_KEYS = ("disappear", "relocate", "appear", "move_assets")

@@ -9,11 +9,13 @@ the keyframe's image in front of its camera. Keyframes with no overlap are never
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from gsg_core.errors import ShapeError
+from gsg_core.errors import MapFormatError, ShapeError
 from gsg_core.types import Camera
 
 
@@ -107,8 +109,18 @@ def keyframes_from_arrays(
     missing = [k for k in need if k not in arrays]
     if missing:
         raise ShapeError(f"{where}: arrays missing: {', '.join(missing)}")
-    fx, fy, cx, cy, w, h = (float(x) for x in arrays["camera"])
+    cam_vals = np.asarray(arrays["camera"])
+    if (
+        cam_vals.shape != (6,)
+        or cam_vals.dtype.kind not in "fiu"
+        or not np.isfinite(cam_vals).all()
+    ):
+        raise ShapeError(f"{where}: camera must be 6 finite numbers (fx fy cx cy width height), "
+                         f"got shape {cam_vals.shape} {cam_vals.dtype}")  # fmt: skip
+    fx, fy, cx, cy, w, h = (float(x) for x in cam_vals)
     cam = Camera(fx, fy, cx, cy, int(w), int(h))
+    if arrays["index"].ndim != 1 or arrays["index"].dtype.kind not in "iu":
+        raise ShapeError(f"{where}: index must be a 1-D integer array, got {arrays['index'].dtype}")
     k = len(arrays["index"])
     shapes = {"rgb": (k, cam.height, cam.width, 3), "depth": (k, cam.height, cam.width),
               "pose": (k, 4, 4), "object_ids": (k, cam.height, cam.width)}  # fmt: skip
@@ -126,3 +138,33 @@ def keyframes_from_arrays(
         )  # fmt: skip
         for i in range(k)
     ]
+
+
+NPZ_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")
+"""First bytes of a zip archive (with members, empty): what numpy's .npz files are."""
+
+
+def read_keyframes(path: str | Path) -> list[Keyframe]:
+    """Keyframes from an .npz written with :func:`keyframes_to_arrays`. A file that is not such an
+    archive (or whose arrays do not fit together) is a MapFormatError naming it; arrays of Python
+    objects are never loaded."""
+    path = Path(path)
+    bad = f"{path}: not a valid keyframes file (a map's keyframes.npz"
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+        if head not in NPZ_MAGIC:
+            raise MapFormatError(f"{bad} is a zip archive of arrays; this one is not)")
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except MapFormatError:
+        raise
+    except OSError as exc:
+        raise MapFormatError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except (ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+        why = "it holds arrays of Python objects" if "pickle" in str(exc) else str(exc)
+        raise MapFormatError(f"{bad}: {why})") from None
+    try:
+        return keyframes_from_arrays(arrays, str(path))
+    except ShapeError as exc:
+        raise MapFormatError(str(exc)) from None

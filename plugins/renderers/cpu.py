@@ -6,7 +6,9 @@ ARM), needs no compiler at install time and no manual step, and compiles the ker
 C++ extension would need a C++ toolchain matching torch's ABI on the user's machine; a pure torch
 tile renderer is 10-20x slower than the targets. numba is a core dependency of gsg;
 without it ``available()`` says so and ``renderer.type: auto`` falls
-back to ``torch_reference``.
+back to ``torch_reference``. ``available()`` reads numba's version without importing it (listing
+the plugins stays cheap); building the renderer imports it, so a numba that fails to load is a
+PluginUnavailableError before anything renders.
 
 Split of work (semantics: ``gsg_core.rendering``):
 - torch (autograd): world -> camera with the inverse pose only, so the pose gradient is autograd's.
@@ -23,6 +25,7 @@ Split of work (semantics: ``gsg_core.rendering``):
 
 from __future__ import annotations
 
+import importlib.metadata as md
 import os
 import threading
 from dataclasses import dataclass
@@ -30,11 +33,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from gsg_core.errors import ConfigError, ShapeError
+from gsg_core.errors import ConfigError, PluginUnavailableError
 from gsg_core.gaussians import Gaussians
 from gsg_core.geometry import invert_pose
-from gsg_core.registry import Availability, PluginSpec
-from gsg_core.rendering import ALL_OUTPUTS, RenderOutput, check_outputs
+from gsg_core.registry import Availability, PluginSpec, requires_modules
+from gsg_core.rendering import ALL_OUTPUTS, BackendRenderer, RenderOutput, check_render_inputs
 from gsg_core.types import Camera
 
 
@@ -55,15 +58,17 @@ class CpuRendererConfig:
 
 
 def available() -> Availability:
+    """numba >= 0.58 is installed (found on the path, its version read from its metadata)."""
+    found = requires_modules("numba")()
+    if not found.ok:
+        return Availability(False, f"{found.reason} (pip install numba)")
     try:
-        import numba
-    except Exception as exc:  # ImportError or a broken llvmlite binary
-        return Availability(
-            False, f"cannot import numba: {type(exc).__name__}: {exc} (pip install numba)"
-        )
-    major, minor = (int(x) for x in numba.__version__.split(".")[:2])
+        version = md.version("numba")
+        major, minor = (int(x) for x in version.split(".")[:2])
+    except (md.PackageNotFoundError, ValueError) as exc:
+        return Availability(False, f"cannot read numba's version: {type(exc).__name__}: {exc}")
     if (major, minor) < (0, 58):
-        return Availability(False, f"numba {numba.__version__} is too old, need >= 0.58")
+        return Availability(False, f"numba {version} is too old, need >= 0.58")
     return Availability(True)
 
 
@@ -253,23 +258,10 @@ def render(
 
     Images are float32 whatever the input dtype (the kernels are float64 inside).
     """
-    outputs = check_outputs(outputs)
-    if tuple(pose.shape) != (4, 4) or not torch.is_floating_point(pose):
-        raise ShapeError(
-            f"render: pose must be a float [4,4] tensor, got {pose.dtype} {list(pose.shape)}"
-        )
-    if gaussians.means.device.type != "cpu":
-        raise ShapeError(
-            f"render (cpu backend): Gaussians are on {gaussians.means.device}, need cpu"
-        )
+    outputs, idx = check_render_inputs("cpu", gaussians, pose, outputs, subset, device_type="cpu")
     n_all = len(gaussians)
-    if subset is not None and (subset.dtype != torch.bool or tuple(subset.shape) != (n_all,)):
-        raise ShapeError(
-            f"render: subset must be a [{n_all}] bool mask, got {subset.dtype} {list(subset.shape)}"
-        )
     _set_threads(threads)
     f32 = torch.float32
-    idx = None if subset is None else subset.nonzero().squeeze(1)
 
     def take(t: torch.Tensor) -> torch.Tensor:
         return (t if idx is None else t[idx]).to(f32)
@@ -310,37 +302,23 @@ def render(
     return out
 
 
-class CpuRenderer:
-    """The factory's product: ``render`` with the configured tile size and threads."""
-
-    name = "cpu"
+class CpuRenderer(BackendRenderer):
+    """The plugin's product: :func:`render` with the configured tile size and threads."""
 
     def __init__(self, cfg: CpuRendererConfig) -> None:
-        self.cfg = cfg
+        super().__init__("cpu", render, cfg)
+        try:  # load numba now, so that a broken install fails before anything renders
+            _numba()
+        except (ImportError, OSError) as exc:  # OSError: llvmlite's library does not load
+            raise PluginUnavailableError(
+                f"renderer plugin 'cpu' is not available here: cannot load numba: "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
 
     @property
     def threads(self) -> int:
         """Threads the kernels run on."""
         return _set_threads(self.cfg.threads)
-
-    def render(
-        self,
-        gaussians: Gaussians,
-        camera: Camera,
-        pose: torch.Tensor,
-        *,
-        outputs: frozenset[str] = ALL_OUTPUTS,
-        subset: torch.Tensor | None = None,
-    ) -> RenderOutput:
-        return render(
-            gaussians,
-            camera,
-            pose,
-            outputs=outputs,
-            subset=subset,
-            tile_size=self.cfg.tile_size,
-            threads=self.cfg.threads,
-        )
 
 
 PLUGIN_SPECS = [

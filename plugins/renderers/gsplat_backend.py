@@ -27,11 +27,18 @@ from dataclasses import dataclass
 
 import torch
 
-from gsg_core.errors import ConfigError, ShapeError
+from gsg_core.errors import ConfigError
 from gsg_core.gaussians import Gaussians
 from gsg_core.geometry import invert_pose
-from gsg_core.registry import Availability, PluginSpec
-from gsg_core.rendering import ALL_OUTPUTS, ALPHA_MIN, NEAR, RenderOutput, check_outputs
+from gsg_core.registry import Availability, PluginSpec, requires_modules
+from gsg_core.rendering import (
+    ALL_OUTPUTS,
+    ALPHA_MIN,
+    NEAR,
+    BackendRenderer,
+    RenderOutput,
+    check_render_inputs,
+)
 from gsg_core.types import Camera
 
 ID_CHUNK = 32
@@ -57,13 +64,7 @@ def available() -> Availability:
         return Availability(
             False, "CUDA is not available here (torch.cuda.is_available() is False)"
         )
-    try:
-        import gsplat  # noqa: F401
-    except Exception as exc:  # ImportError, or its CUDA extension failing to load/build
-        return Availability(
-            False, f"cannot import gsplat: {type(exc).__name__}: {exc} (pip install 'gsg[cuda]')"
-        )
-    return Availability(True)
+    return requires_modules("gsplat", extra="cuda")()
 
 
 def _two_component_radii() -> bool:
@@ -91,19 +92,10 @@ def render(
     module docstring for gsplat's two deviations. Results are on the Gaussians' device."""
     from gsplat import isect_offset_encode, isect_tiles, rasterize_to_pixels
 
-    outputs = check_outputs(outputs)
-    if tuple(pose.shape) != (4, 4) or not torch.is_floating_point(pose):
-        raise ShapeError(
-            f"render: pose must be a float [4,4] tensor, got {pose.dtype} {list(pose.shape)}"
-        )
+    outputs, idx = check_render_inputs("gsplat", gaussians, pose, outputs, subset)
     n_all = len(gaussians)
-    if subset is not None and (subset.dtype != torch.bool or tuple(subset.shape) != (n_all,)):
-        raise ShapeError(
-            f"render: subset must be a [{n_all}] bool mask, got {subset.dtype} {list(subset.shape)}"
-        )
     home = gaussians.means.device
     dev = torch.device(device)
-    idx = None if subset is None else subset.to(home).nonzero().squeeze(1)
 
     def take(t: torch.Tensor) -> torch.Tensor:
         return (t if idx is None else t[idx]).to(dev, torch.float32)
@@ -233,32 +225,12 @@ def _object_ids(ids, raster, d_args, covered, dev) -> tuple[torch.Tensor, torch.
     return best, torch.where(best >= 0, best_w, torch.zeros_like(best_w))
 
 
-class GsplatRenderer:
-    """The factory's product: ``render`` with the configured tile size and device."""
+def create(cfg: GsplatConfig) -> BackendRenderer:
+    """The plugin's product: :func:`render` with the configured tile size and device. Imports
+    gsplat, so that one that fails to load fails here, before anything renders."""
+    import gsplat  # noqa: F401
 
-    name = "gsplat"
-
-    def __init__(self, cfg: GsplatConfig) -> None:
-        self.cfg = cfg
-
-    def render(
-        self,
-        gaussians: Gaussians,
-        camera: Camera,
-        pose: torch.Tensor,
-        *,
-        outputs: frozenset[str] = ALL_OUTPUTS,
-        subset: torch.Tensor | None = None,
-    ) -> RenderOutput:
-        return render(
-            gaussians,
-            camera,
-            pose,
-            outputs=outputs,
-            subset=subset,
-            tile_size=self.cfg.tile_size,
-            device=self.cfg.device,
-        )
+    return BackendRenderer("gsplat", render, cfg)
 
 
 PLUGIN_SPECS = [
@@ -266,7 +238,7 @@ PLUGIN_SPECS = [
         "gsplat",
         "renderer",
         GsplatConfig,
-        GsplatRenderer,
+        create,
         "CUDA renderer on gsplat's tile rasterizer (contract projection, gsplat blending)",
         available=available,
     )

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import torch
 
-from gsg_core.errors import ConfigError, ShapeError
+from gsg_core.errors import ConfigError
 from gsg_core.gaussians import Gaussians
 from gsg_core.geometry import invert_pose
 from gsg_core.registry import PluginSpec
@@ -27,8 +27,9 @@ from gsg_core.rendering import (
     ALPHA_MIN,
     NEAR,
     T_MIN,
+    BackendRenderer,
     RenderOutput,
-    check_outputs,
+    check_render_inputs,
 )
 from gsg_core.types import Camera
 
@@ -43,24 +44,6 @@ class TorchReferenceConfig:
     def __post_init__(self) -> None:
         if self.tile_size < 1:
             raise ConfigError(f"renderer.tile_size must be >= 1, got {self.tile_size}")
-
-
-def check_inputs(
-    gaussians: Gaussians, pose: torch.Tensor, subset: torch.Tensor | None
-) -> torch.Tensor:
-    """Validate ``pose`` [4,4] and ``subset`` [N] bool; return the indices to render [K] int64."""
-    if tuple(pose.shape) != (4, 4):
-        raise ShapeError(f"render: pose must be [4,4] camera-to-world, got {list(pose.shape)}")
-    if not torch.is_floating_point(pose):
-        raise ShapeError(f"render: pose must be a float tensor, got {pose.dtype}")
-    n = len(gaussians)
-    if subset is None:
-        return torch.arange(n, device=gaussians.means.device)
-    if subset.dtype != torch.bool or tuple(subset.shape) != (n,):
-        raise ShapeError(
-            f"render: subset must be a [{n}] bool mask, got {subset.dtype} {list(subset.shape)}"
-        )
-    return subset.nonzero().squeeze(1)
 
 
 def cutoff_extent(opacity: torch.Tensor) -> torch.Tensor:
@@ -105,15 +88,13 @@ def render(
 
     Images come out in the dtype of ``gaussians.means`` (float32 normally, float64 for gradcheck).
     """
-    outputs = check_outputs(outputs)
-    idx = check_inputs(gaussians, pose, subset)
+    outputs, idx = check_render_inputs("torch_reference", gaussians, pose, outputs, subset)
     dev, dtype = gaussians.means.device, gaussians.means.dtype
     n_all = len(gaussians)
     H, W = camera.height, camera.width
-    full = subset is None
 
     def take(t: torch.Tensor) -> torch.Tensor:
-        return t if full else t[idx]
+        return t if idx is None else t[idx]
 
     # world -> camera with plain torch ops, so autograd reaches the pose
     T_cw = invert_pose(pose).to(dtype)
@@ -224,32 +205,16 @@ def render(
         out.object_weight = assemble([b for _, b in tile_obj]).detach()
     visible = torch.zeros(n_all, dtype=torch.bool, device=dev)
     in_frustum = torch.zeros(n_all, dtype=torch.bool, device=dev)
-    visible[idx] = visible_k
-    in_frustum[idx] = in_frustum_k.detach()
+    sel = slice(None) if idx is None else idx
+    visible[sel] = visible_k
+    in_frustum[sel] = in_frustum_k.detach()
     out.visible, out.in_frustum = visible, in_frustum
     return out
 
 
-class TorchReferenceRenderer:
-    """The factory's product: ``render`` with the configured tile size."""
-
-    name = "torch_reference"
-
-    def __init__(self, cfg: TorchReferenceConfig) -> None:
-        self.cfg = cfg
-
-    def render(
-        self,
-        gaussians: Gaussians,
-        camera: Camera,
-        pose: torch.Tensor,
-        *,
-        outputs: frozenset[str] = ALL_OUTPUTS,
-        subset: torch.Tensor | None = None,
-    ) -> RenderOutput:
-        return render(
-            gaussians, camera, pose, outputs=outputs, subset=subset, tile_size=self.cfg.tile_size
-        )
+def create(cfg: TorchReferenceConfig) -> BackendRenderer:
+    """The plugin's product: :func:`render` with the configured tile size."""
+    return BackendRenderer("torch_reference", render, cfg)
 
 
 PLUGIN_SPECS = [
@@ -257,7 +222,7 @@ PLUGIN_SPECS = [
         "torch_reference",
         "renderer",
         TorchReferenceConfig,
-        TorchReferenceRenderer,
+        create,
         "pure-PyTorch isotropic Gaussian renderer (autograd; slow, the ground truth for tests)",
     )
 ]

@@ -33,7 +33,7 @@ from gsg_core.io.frames import (
     check_sizes,
     finish_frame,
     nearest,
-    output_size,
+    output_camera,
     rigid_pose,
     select_indices,
 )
@@ -165,6 +165,9 @@ class McapSource:
                 "empty sequence" + (f"; {self.damage}" if self.damage else "")
             )
         self.n_total = len(pairs)
+        self.unpaired = len(colors) + len(depths) - 2 * len(pairs)
+        """Colour and depth messages without a partner within max_dt (dropped by the recorder or
+        the camera); ``gsg sources inspect`` reports them."""
         self.no_pose = 0
         self.items: list[_Item] = []
         for k in select_indices(len(pairs), cfg):
@@ -408,12 +411,7 @@ class McapSource:
 
     @property
     def camera(self) -> Camera:
-        w, h = output_size(self.native.width, self.native.height, self.opts)
-        return (
-            self.native
-            if (w, h) == (self.native.width, self.native.height)
-            else self.native.resized(w, h)
-        )
+        return output_camera(self.native, self.opts)
 
     def __iter__(self) -> Iterator[Frame]:
         want_c = {it.color_pos: i for i, it in enumerate(self.items)}

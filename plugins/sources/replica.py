@@ -1,25 +1,25 @@
 """``replica`` source: the NICE-SLAM Replica layout (also what ``gsg synth`` writes).
 
-<path>/results/frame000000.jpg   colour
-<path>/results/depth000000.png   uint16, metres = value / scale (6553.5)
-<path>/traj.txt                  one camera-to-world 4x4 per line, row-major (16 numbers)
-<path>/cam_params.json           {"camera": {"w","h","fx","fy","cx","cy","scale"}} (here or
-                                 one folder up, as in NICE-SLAM's Replica download)
-<path>/instances/inst000000.png  optional uint16 object id per pixel (0 = room)
-<path>/instances/objects.json    optional {"<id>": {"label", "category", "parent", ...}}
+The files, their units and their readers are in :mod:`gsg_core.io.replica`. The sequence is every
+frame number that has a colour or a depth image in results/ (line k of traj.txt is frame k); a
+frame that misses its colour, depth or instance image is left out when on_error is skip (with a
+warning naming the frame and the file) and is a SourceError naming both otherwise.
+cam_params.json is read here or one folder up, as in NICE-SLAM's Replica download. With
+instances/objects.json, frames carry the instance images and labels, and ``ground_truth()``
+returns the folder's ground truth.
 """
 
 from __future__ import annotations
 
-import json
-import re
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
-from gsg_core.errors import SourceError
+from gsg_core.errors import ConfigError, SourceError
+from gsg_core.ground_truth import SceneGroundTruth
 from gsg_core.io.frames import (
     FrameFiles,
     FrameOptions,
@@ -27,27 +27,34 @@ from gsg_core.io.frames import (
     PoseMode,
     RawFrame,
     assign_pose,
+    common_suffix,
     depth_from_uint16,
     drop_or_raise,
+    frame_numbers,
     read_color,
     read_uint16,
     rigid_pose,
     select_indices,
 )
+from gsg_core.io.replica import (
+    DEPTH_SCALE,
+    NICE_SLAM_CAMERA,
+    OBJECTS,
+    TRAJ,
+    TRAJ_ODOMETRY,
+    TrajLine,
+    color_path,
+    depth_path,
+    find_cam_params,
+    instance_path,
+    read_cam_params,
+    read_ground_truth,
+    read_objects_json,
+    read_traj_lines,
+    scan_results,
+)
 from gsg_core.registry import PluginSpec
-from gsg_core.types import Camera
-
-REPLICA_DEFAULT = {
-    "w": 1200,
-    "h": 680,
-    "fx": 600.0,
-    "fy": 600.0,
-    "cx": 599.5,
-    "cy": 339.5,
-    "scale": 6553.5,
-}
-"""NICE-SLAM's Replica camera (used when no cam_params.json or config intrinsics are given and the
-images have this size)."""
+from gsg_core.types import Camera, PoseSource
 
 
 @dataclass(kw_only=True)
@@ -65,75 +72,32 @@ class ReplicaConfig(FrameOptions):
     cy: Optional[float] = None
     """Principal point y in pixels (overrides cam_params.json)."""
     depth_scale: Optional[float] = None
-    """Depth PNG units per metre (null = cam_params.json 'scale', else 6553.5)."""
+    """Depth PNG units per metre (null = cam_params.json 'scale', else the layout's DEPTH_SCALE)."""
     poses: PoseMode = "ground_truth"
-    """traj.txt as exact poses, as odometry the tracker refines, or none (kept as gt_pose)."""
+    """traj.txt as exact poses, as odometry the tracker refines (traj_odometry.txt when the folder
+    has one, with traj.txt kept as gt_pose), or none (traj.txt kept as gt_pose)."""
     fps: float = 30.0
     """Frame rate used to make timestamps (the layout has none)."""
     instances: bool = True
     """Read instances/ ground truth (instance ids and labels) when present."""
 
-
-_FRAME_RE = re.compile(r"^frame(\d+)\.(jpg|jpeg|png)$", re.IGNORECASE)
-
-
-def read_cam_params(root: Path) -> tuple[dict | None, Path | None]:
-    """The "camera" block of cam_params.json in ``root`` or its parent, and the file it came from."""
-    for p in (root / "cam_params.json", root.parent / "cam_params.json"):
-        if p.is_file():
-            try:
-                data = json.loads(p.read_text(encoding="utf-8"))
-            except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-                raise SourceError(f"{p}: not valid JSON: {exc}") from None
-            cam = data.get("camera") if isinstance(data, dict) else None
-            if not isinstance(cam, dict):
-                raise SourceError(f'{p}: expected {{"camera": {{...}}}}')
-            return cam, p
-    return None, None
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for key in ("fx", "fy", "depth_scale"):
+            v = getattr(self, key)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"source.{key} must be a positive number, got {v}")
+        for key in ("cx", "cy"):
+            v = getattr(self, key)
+            if v is not None and not math.isfinite(v):
+                raise ConfigError(f"source.{key} must be a finite number, got {v}")
 
 
-def read_traj(path: Path) -> list[np.ndarray | str]:
-    """One [4,4] per line of traj.txt; a line that does not parse becomes an error string."""
-    if not path.is_file():
-        raise SourceError(f"trajectory not found: {path}")
-    out: list[np.ndarray | str] = []
-    for k, line in enumerate(path.read_text(encoding="utf-8").splitlines()):
-        if not line.strip():
-            continue
-        what = f"{path} line {k + 1} (frame {len(out)})"
-        try:
-            vals = np.array(line.split(), dtype=np.float64)
-        except ValueError:
-            out.append(f"{what}: cannot parse numbers")
-            continue
-        if vals.size != 16:
-            out.append(f"{what}: expected 16 numbers, got {vals.size}")
-            continue
-        try:
-            out.append(rigid_pose(vals.reshape(4, 4), what))
-        except SourceError as exc:
-            out.append(str(exc))
-    return out
-
-
-def read_objects(path: Path) -> dict[int, str]:
-    """{id: label} from instances/objects.json."""
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise SourceError(f"{path}: not valid JSON: {exc}") from None
-    if not isinstance(data, dict):
-        raise SourceError(f"{path}: expected an object keyed by instance id")
-    labels = {}
-    for key, obj in data.items():
-        try:
-            oid = int(key)
-        except ValueError:
-            raise SourceError(f"{path}: instance id {key!r} is not an integer") from None
-        if not isinstance(obj, dict) or not isinstance(obj.get("label"), str):
-            raise SourceError(f"{path}: object {key} has no string 'label'")
-        labels[oid] = obj["label"]
-    return labels
+def _pose(line: TrajLine) -> np.ndarray:
+    """The rigid pose of a traj.txt line; SourceError naming the file, line and frame."""
+    if line.pose is None:
+        raise SourceError(line.error)
+    return rigid_pose(line.pose, line.where)
 
 
 class ReplicaSource(IndexedSource):
@@ -143,72 +107,86 @@ class ReplicaSource(IndexedSource):
         self.cfg = self.opts = cfg
         self.root = Path(cfg.path).expanduser()
         self._init_log()
-        results = self.root / "results"
-        if not results.is_dir():
-            raise SourceError(f"replica: folder not found: {results} (expected results/frame*.jpg)")
-        frames = sorted(
-            (int(m.group(1)), p) for p in results.iterdir() if (m := _FRAME_RE.match(p.name))
+        try:
+            colors, depths = scan_results(self.root)
+        except SourceError as exc:
+            raise SourceError(f"replica: {exc}") from None
+        if not colors:
+            raise SourceError(
+                f"replica: no frame*.jpg images in {self.root / 'results'} (empty sequence)"
+            )
+        traj = read_traj_lines(self.root / TRAJ)
+        odo_file = self.root / TRAJ_ODOMETRY
+        odometry = (
+            read_traj_lines(odo_file) if cfg.poses == "odometry" and odo_file.is_file() else None
         )
-        if not frames:
-            raise SourceError(f"replica: no frame*.jpg images in {results} (empty sequence)")
-        traj = read_traj(self.root / "traj.txt")
-        cam, cam_file = read_cam_params(self.root)
-        self.cam_params_file = cam_file
-        self.native, self.depth_scale = self._camera(cam, cam_file, frames[0][1])
+        self.cam_params_file = find_cam_params(self.root)
+        self.native, self.depth_scale = self._camera(next(iter(colors.values())))
 
         self.labels: dict[int, str] | None = None
-        inst_dir = self.root / "instances"
-        if cfg.instances and (inst_dir / "objects.json").is_file():
-            self.labels = read_objects(inst_dir / "objects.json")
-        self.n_total = len(frames)
+        if cfg.instances and (self.root / OBJECTS).is_file():
+            self.labels = {o.id: o.label for o in read_objects_json(self.root / OBJECTS)}
+        numbers = frame_numbers(colors, depths)
+        suffix = common_suffix(colors.values(), ".jpg")
+        self.n_total = len(numbers)
 
         self.items: list[FrameFiles] = []
-        for pos in select_indices(len(frames), cfg):
-            number, color = frames[pos]
-            name = str(color)
-            if number >= len(traj):
-                exc = SourceError(
-                    f"frame {number} ({color}): no pose, {self.root / 'traj.txt'} has {len(traj)} lines"
-                )
-                drop_or_raise(cfg, self.skips, name, exc)
+        self._odometry: dict[int, np.ndarray] = {}
+        for pos in select_indices(len(numbers), cfg):
+            n = numbers[pos]
+            color = colors.get(n, color_path(self.root, n, suffix))
+            try:
+                for lines, file in ((traj, self.root / TRAJ), (odometry, odo_file)):
+                    if lines is not None and n >= len(lines):
+                        raise SourceError(f"frame {n}: no pose, {file} has {len(lines)} lines")
+                pose = _pose(traj[n])
+                if odometry is not None:
+                    self._odometry[n] = _pose(odometry[n])
+            except SourceError as exc:
+                drop_or_raise(cfg, self.skips, f"frame {n} ({color})", exc)
                 continue
-            pose = traj[number]
-            if isinstance(pose, str):
-                drop_or_raise(cfg, self.skips, name, SourceError(pose))
-                continue
-            depth = results / f"depth{number:06d}.png"
-            self.items.append(FrameFiles(number, color, depth, pose))
+            self.items.append(FrameFiles(n, color, depth_path(self.root, n), pose))
+        self._drop_incomplete(self._files, "replica")
         self._check_nonempty("replica")
 
-    def _camera(self, cam: dict | None, cam_file: Path | None, first: Path) -> tuple[Camera, float]:
+    def _files(self, item: FrameFiles) -> dict[str, Path]:
+        """The files a frame needs (its instance image too when the folder has objects.json)."""
+        files = {"colour image": item.color, "depth image": item.depth}
+        if self.labels is not None:
+            files["instance image"] = instance_path(self.root, item.number)
+        return files
+
+    def _camera(self, first: Path) -> tuple[Camera, float]:
+        """Native camera and depth scale: cam_params.json, else NICE-SLAM's camera for images of
+        its size; each of fx/fy/cx/cy/depth_scale in the config overrides."""
         cfg = self.cfg
-        src = dict(cam or {})
-        if cam is None:
+        if self.cam_params_file is not None:
+            base, scale = read_cam_params(self.cam_params_file)
+            size = (base.width, base.height)
+        else:
             h, w = read_color(first, "replica").shape[:2]
-            if (w, h) == (REPLICA_DEFAULT["w"], REPLICA_DEFAULT["h"]):
-                src = dict(REPLICA_DEFAULT)
-            src.setdefault("w", w)
-            src.setdefault("h", h)
+            size = (w, h)
+            known = size == (NICE_SLAM_CAMERA.width, NICE_SLAM_CAMERA.height)
+            base, scale = (NICE_SLAM_CAMERA if known else None), DEPTH_SCALE
         vals = {}
         for key in ("fx", "fy", "cx", "cy"):
             v = getattr(cfg, key)
+            if v is None and base is not None:
+                v = getattr(base, key)
             if v is None:
-                v = src.get(key)
-            if v is None:
-                where = cam_file or f"{self.root} (no cam_params.json)"
                 raise SourceError(
                     f"replica: intrinsic '{key}' is not given: set source.{key} or provide "
-                    f"cam_params.json ({where})"
+                    f"cam_params.json ({self.root} has none)"
                 )
             vals[key] = float(v)
-        try:
-            w, h = int(src["w"]), int(src["h"])
-        except (KeyError, TypeError, ValueError):
-            raise SourceError(f"replica: {cam_file}: camera needs integer 'w' and 'h'") from None
-        scale = cfg.depth_scale if cfg.depth_scale is not None else float(src.get("scale", 6553.5))
-        if not scale > 0:
-            raise SourceError(f"replica: depth scale must be positive, got {scale}")
-        return Camera(vals["fx"], vals["fy"], vals["cx"], vals["cy"], w, h), scale
+        if cfg.depth_scale is not None:
+            scale = cfg.depth_scale
+        return Camera(vals["fx"], vals["fy"], vals["cx"], vals["cy"], *size), scale
+
+    def ground_truth(self) -> SceneGroundTruth | None:
+        """The folder's ground truth (:func:`gsg_core.io.replica.read_ground_truth`), or None
+        without instances/objects.json."""
+        return read_ground_truth(self.root) if (self.root / OBJECTS).is_file() else None
 
     def item_name(self, item: FrameFiles) -> str:
         return f"frame {item.number} ({item.color})"
@@ -219,10 +197,14 @@ class ReplicaSource(IndexedSource):
         depth = depth_from_uint16(read_uint16(item.depth, what), self.depth_scale)
         raw = RawFrame(rgb, depth, item.number / self.cfg.fps, name=str(item.color))
         if self.labels is not None:
-            inst = self.root / "instances" / f"inst{item.number:06d}.png"
+            inst = instance_path(self.root, item.number)
             raw.instance_ids = read_uint16(inst, what, "instance image").astype(np.int32)
             raw.instance_labels = dict(self.labels)
-        return assign_pose(item.pose, self.cfg.poses, raw)
+        raw = assign_pose(item.pose, self.cfg.poses, raw)
+        odo = self._odometry.get(item.number)
+        if odo is not None:
+            raw.pose, raw.pose_source = odo.copy(), PoseSource.ODOMETRY
+        return raw
 
 
 PLUGIN_SPECS = [
@@ -231,6 +213,7 @@ PLUGIN_SPECS = [
         "source",
         ReplicaConfig,
         ReplicaSource,
-        "Replica / NICE-SLAM layout (results/frame*.jpg, depth*.png, traj.txt), also gsg synth output",
+        "Replica / NICE-SLAM layout (results/frame*.jpg, depth*.png, traj.txt), also gsg synth "
+        "output",
     )
 ]

@@ -6,7 +6,8 @@
     <path>/intrinsic/intrinsic_color.txt, intrinsic_depth.txt   4x4 K matrices
 
 Colour is resized to the depth resolution and its intrinsics scaled accordingly. Frames whose
-pose is inf/NaN are always skipped (with a warning) and counted.
+pose is inf/NaN are always skipped (with a warning) and counted. A frame number with a colour or
+a depth image but not both is a frame with a missing file (source.on_error decides).
 """
 
 from __future__ import annotations
@@ -25,8 +26,10 @@ from gsg_core.io.frames import (
     PoseMode,
     RawFrame,
     assign_pose,
+    common_suffix,
     depth_from_uint16,
     drop_or_raise,
+    frame_numbers,
     read_color,
     read_matrix,
     read_uint16,
@@ -74,12 +77,16 @@ class ScanNetSource(IndexedSource):
             if not (self.root / sub).is_dir():
                 raise SourceError(f"scannet: folder not found: {self.root / sub}")
         colors = _numbered(self.root / "color", (".jpg", ".jpeg", ".png"))
-        numbers = sorted(colors)
-        if not numbers:
+        depths = _numbered(self.root / "depth", (".png",))
+        if not colors:
             raise SourceError(f"scannet: no images in {self.root / 'color'} (empty sequence)")
-        first_depth = self.root / "depth" / f"{numbers[0]}.png"
-        dh, dw = read_uint16(first_depth, f"frame {numbers[0]}").shape
-        self.color_size = read_color(colors[numbers[0]], f"frame {numbers[0]}").shape[1::-1]
+        if not depths:
+            raise SourceError(f"scannet: no depth images in {self.root / 'depth'}")
+        numbers = frame_numbers(colors, depths)
+        suffix = common_suffix(colors.values(), ".jpg")
+        first_depth = min(depths)
+        dh, dw = read_uint16(depths[first_depth], f"frame {first_depth}").shape
+        self.color_size = read_color(colors[min(colors)], f"frame {min(colors)}").shape[1::-1]
         self.native = self._camera(dw, dh)
         self.depth_scale = cfg.depth_scale
         self.n_total = len(numbers)
@@ -101,7 +108,12 @@ class ScanNetSource(IndexedSource):
             except SourceError as exc:
                 drop_or_raise(cfg, self.skips, what, exc)
                 continue
-            self.items.append(FrameFiles(n, colors[n], self.root / "depth" / f"{n}.png", pose))
+            color = colors.get(n, self.root / "color" / f"{n}{suffix}")
+            depth = depths.get(n, self.root / "depth" / f"{n}.png")
+            self.items.append(FrameFiles(n, color, depth, pose))
+        self._drop_incomplete(
+            lambda f: {"colour image": f.color, "depth image": f.depth}, "scannet"
+        )
         self._check_nonempty("scannet")
 
     def _camera(self, dw: int, dh: int) -> Camera:

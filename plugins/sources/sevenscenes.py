@@ -4,6 +4,9 @@
 <path>/frame-000000.depth.png             uint16 millimetres; 0 and 65535 are invalid
 <path>/frame-000000.pose.txt              4x4 camera-to-world, metres
 <path>/camera-intrinsics.txt              optional 3x3 K (default: fx = fy = 585, 320, 240)
+
+A frame number with a colour or a depth image but not both is a frame with a missing file
+(source.on_error decides).
 """
 
 from __future__ import annotations
@@ -21,8 +24,10 @@ from gsg_core.io.frames import (
     PoseMode,
     RawFrame,
     assign_pose,
+    common_suffix,
     depth_from_uint16,
     drop_or_raise,
+    frame_numbers,
     read_color,
     read_matrix,
     read_uint16,
@@ -38,6 +43,7 @@ SEVENSCENES_K = (585.0, 585.0, 320.0, 240.0)
 INVALID_DEPTH = (0, 65535)
 
 _COLOR_RE = re.compile(r"^frame-(\d+)\.color\.(png|jpg|jpeg)$", re.IGNORECASE)
+_DEPTH_RE = re.compile(r"^frame-(\d+)\.depth\.png$", re.IGNORECASE)
 
 
 @dataclass(kw_only=True)
@@ -65,20 +71,23 @@ class SevenScenesSource(IndexedSource):
         self._init_log()
         if not self.root.is_dir():
             raise SourceError(f"sevenscenes: folder not found: {self.root}")
-        frames = sorted(
-            (int(m.group(1)), p) for p in self.root.iterdir() if (m := _COLOR_RE.match(p.name))
-        )
-        if not frames:
+        listing = list(self.root.iterdir())
+        colors = {int(m.group(1)): p for p in listing if (m := _COLOR_RE.match(p.name))}
+        depths = {int(m.group(1)): p for p in listing if (m := _DEPTH_RE.match(p.name))}
+        if not colors:
             raise SourceError(
                 f"sevenscenes: no frame-*.color.png|jpg in {self.root} (empty sequence)"
             )
-        h, w = read_color(frames[0][1], f"frame {frames[0][0]}").shape[:2]
+        numbers = frame_numbers(colors, depths)
+        suffix = common_suffix(colors.values())
+        h, w = read_color(colors[min(colors)], f"frame {min(colors)}").shape[:2]
         self.native = self._camera(w, h)
         self.depth_scale = cfg.depth_scale
-        self.n_total = len(frames)
+        self.n_total = len(numbers)
         self.items: list[FrameFiles] = []
-        for pos in select_indices(len(frames), cfg):
-            n, color = frames[pos]
+        for pos in select_indices(len(numbers), cfg):
+            n = numbers[pos]
+            color = colors.get(n, self.root / f"frame-{n:06d}.color{suffix}")
             pose_file = self.root / f"frame-{n:06d}.pose.txt"
             what = f"frame {n} ({pose_file})"
             try:
@@ -86,7 +95,10 @@ class SevenScenesSource(IndexedSource):
             except SourceError as exc:
                 drop_or_raise(cfg, self.skips, what, exc)
                 continue
-            self.items.append(FrameFiles(n, color, self.root / f"frame-{n:06d}.depth.png", pose))
+            depth = depths.get(n, self.root / f"frame-{n:06d}.depth.png")
+            self.items.append(FrameFiles(n, color, depth, pose))
+        self._drop_incomplete(lambda f: {"colour image": f.color, "depth image": f.depth},
+                              "sevenscenes")  # fmt: skip
         self._check_nonempty("sevenscenes")
 
     def _camera(self, w: int, h: int) -> Camera:

@@ -6,7 +6,8 @@
 
 Colour and depth are associated one-to-one by nearest timestamps within ``max_dt`` (as TUM's
 associate.py does); each pair takes the ground-truth pose nearest in time within ``pose_max_dt``
-and has no pose otherwise. Intrinsics default by sequence name (freiburg1/2/3).
+and has no pose otherwise. Intrinsics default by sequence name (freiburg1/2/3). A listed image
+that is not on disk is a frame with a missing file (source.on_error decides).
 """
 
 from __future__ import annotations
@@ -84,6 +85,8 @@ def read_list(path: Path) -> list[tuple[float, str]]:
 
 @dataclass(frozen=True)
 class _Item:
+    number: int
+    """Position of the frame among the sequence's colour/depth pairs."""
     t: float
     color: Path
     depth: Path
@@ -105,7 +108,8 @@ class TumSource(IndexedSource):
                 f"tum: no colour/depth pairs within {cfg.max_dt} s in {self.root} "
                 f"({len(rgb)} colour, {len(depth)} depth entries): empty sequence"
             )
-        self.unpaired = len(rgb) - len(pairs)
+        self.unpaired = len(rgb) + len(depth) - 2 * len(pairs)
+        """Colour and depth entries without a partner within max_dt."""
         gt_file = self.root / "groundtruth.txt"
         gt_t, gt = np.zeros(0), []
         if gt_file.is_file():
@@ -114,8 +118,10 @@ class TumSource(IndexedSource):
             gt_t = np.array([rows[i][0] for i in order])
             gt = [rows[i][1] for i in order]
         fx, fy, cx, cy, dist = self._intrinsics()
-        first = self.root / rgb[pairs[0][0]][1]
-        h, w = read_color(first, f"frame at t={rgb[pairs[0][0]][0]:.6f}").shape[:2]
+        # the image size from the first colour image that is there (a missing one is reported
+        # with the others below)
+        i0 = next((i for i, _ in pairs if (self.root / rgb[i][1]).is_file()), pairs[0][0])
+        h, w = read_color(self.root / rgb[i0][1], f"frame at t={rgb[i0][0]:.6f}").shape[:2]
         self.native = Camera(fx, fy, cx, cy, w, h)
         self.dist = dist
         self.n_total = len(pairs)
@@ -144,7 +150,8 @@ class TumSource(IndexedSource):
                 except SourceError as exc:
                     drop_or_raise(cfg, self.skips, str(color), exc)
                     continue
-            self.items.append(_Item(t, color, self.root / depth[j][1], pose))
+            self.items.append(_Item(pos, t, color, self.root / depth[j][1], pose))
+        self._drop_incomplete(lambda it: {"colour image": it.color, "depth image": it.depth}, "tum")
         self._check_nonempty("tum")
 
     def _intrinsics(self) -> tuple[float, float, float, float, tuple[float, ...]]:
@@ -163,6 +170,9 @@ class TumSource(IndexedSource):
 
     def item_name(self, item: _Item) -> str:
         return f"frame at t={item.t:.6f} ({item.color})"
+
+    def frame_label(self, item: _Item) -> str:
+        return f"frame {item.number} (t={item.t:.6f})"
 
     def load(self, item: _Item) -> RawFrame:
         what = f"frame at t={item.t:.6f}"

@@ -109,6 +109,8 @@ class SyntheticConfig:
             raise ConfigError(f"source.antialias: must be >= 1, got {self.antialias}")
         if self.gt_point_spacing <= 0:
             raise ConfigError(f"source.gt_point_spacing: must be > 0, got {self.gt_point_spacing}")
+        if not 0 < self.fps < float("inf"):
+            raise ConfigError(f"source.fps: must be > 0, got {self.fps}")
 
 
 @dataclass
