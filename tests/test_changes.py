@@ -476,15 +476,8 @@ def test_finalize_events_keeps_the_old_id_and_writes_jsonl(tmp_path):
     lines = path.read_text().splitlines()
     assert len(lines) == 3
     first = json.loads(lines[0])
-    assert list(first) == [
-        "type",
-        "object_id",
-        "label",
-        "center",
-        "previous_center",
-        "frame",
-        "timestamp",
-    ]
+    assert list(first) == ["type", "object_id", "label", "center", "previous_center", "frame",
+                           "timestamp"]  # fmt: skip
     assert "previous_center" not in json.loads(lines[1])
     assert read_events(path) == [json.loads(x) for x in lines]
 

@@ -59,18 +59,8 @@ def test_inspect_replica_json(tmp_path: Path, capsys) -> None:
 def test_inspect_reports_config_errors(tmp_path: Path, capsys) -> None:
     rc, _, err = _run(capsys, ["sources", "inspect", "--set", "source.type=replica", "--json"])
     assert rc == 2 and "source.path" in err
-    rc, _, err = _run(
-        capsys,
-        [
-            "sources",
-            "inspect",
-            "--set",
-            "source.type=replica",
-            "--set",
-            f"source.path={tmp_path}",
-            "--json",
-        ],
-    )
+    rc, _, err = _run(capsys, ["sources", "inspect", "--set", "source.type=replica", "--set",
+                               f"source.path={tmp_path}", "--json"])  # fmt: skip
     assert rc == 1 and "results" in err
 
 

@@ -58,6 +58,12 @@ def _pose_dict(T: np.ndarray) -> dict:
     }
 
 
+def _image(t: float, width: int, encoding: str, step: int, data: bytes) -> dict:
+    """A sensor_msgs/msg/Image message of H rows."""
+    return {"header": _header(t), "height": H, "width": width, "encoding": encoding,
+            "is_bigendian": 0, "step": step, "data": data}  # fmt: skip
+
+
 def _info(t: float) -> dict:
     K = CAM.K
     return {
@@ -115,15 +121,7 @@ def write_basic(
         r.put(
             "/cam/color/image_raw",
             "sensor_msgs/msg/Image",
-            {
-                "header": _header(t),
-                "height": H,
-                "width": W,
-                "encoding": "bgr8",
-                "is_bigendian": 0,
-                "step": step,
-                "data": rows.tobytes(),
-            },
+            _image(t, W, "bgr8", step, rows.tobytes()),
             t,
         )
         d = _depth_mm(k) if depth_w == W else np.zeros((H, depth_w), np.uint16)
@@ -207,15 +205,7 @@ def test_compressed_png_32fc1_posestamped_and_extrinsic(tmp_path: Path) -> None:
         r.put(
             "/depth/image",
             "sensor_msgs/msg/Image",
-            {
-                "header": _header(t),
-                "height": H,
-                "width": W,
-                "encoding": "32FC1",
-                "is_bigendian": 0,
-                "step": 4 * W,
-                "data": dm.tobytes(),
-            },
+            _image(t, W, "32FC1", 4 * W, dm.tobytes()),
             t,
         )
         r.put(
@@ -291,29 +281,13 @@ def test_tf_chain_world_to_camera(tmp_path: Path) -> None:
         r.put(
             "/cam/color/image_raw",
             "sensor_msgs/msg/Image",
-            {
-                "header": _header(t),
-                "height": H,
-                "width": W,
-                "encoding": "rgb8",
-                "is_bigendian": 0,
-                "step": 3 * W,
-                "data": _rgb(k).tobytes(),
-            },
+            _image(t, W, "rgb8", 3 * W, _rgb(k).tobytes()),
             t,
         )
         r.put(
             "/cam/depth/image_raw",
             "sensor_msgs/msg/Image",
-            {
-                "header": _header(t),
-                "height": H,
-                "width": W,
-                "encoding": "16UC1",
-                "is_bigendian": 0,
-                "step": 2 * W,
-                "data": _depth_mm(k).tobytes(),
-            },
+            _image(t, W, "16UC1", 2 * W, _depth_mm(k).tobytes()),
             t,
         )
     r.close()

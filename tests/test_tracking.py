@@ -150,6 +150,75 @@ def test_image_jacobian_recovers_a_perturbation_on_a_textured_map(renderer, seed
     assert t < 5e-4 and r < np.deg2rad(0.02), f"{t * 100:.2f} cm, {np.rad2deg(r):.2f} deg"
 
 
+def test_lm_increment_solves_the_damped_weighted_least_squares_problem():
+    """delta minimises sum w (r + J delta)^2 + damping delta^T diag(H) delta: numpy's least
+    squares on the stacked system sqrt(w) J, sqrt(damping diag H) gives the same delta."""
+    from gsg_core.mapping.tracking import _lm_increment
+
+    rng = np.random.default_rng(0)
+    J = rng.normal(size=(50, 4, 6)) * rng.uniform(0.1, 10.0, size=6)  # unevenly scaled columns
+    w = rng.uniform(0.5, 100.0, size=(50, 4))
+    r = rng.normal(size=(50, 4))
+    A = np.sqrt(w).reshape(-1, 1) * J.reshape(-1, 6)
+    b = -np.sqrt(w).reshape(-1) * r.reshape(-1)
+    for damping in (0.0, 1e-3, 10.0):
+        delta = _lm_increment(*map(torch.from_numpy, (J, w, r)), damping)
+        D = np.diag(np.sqrt(damping * (A**2).sum(0)))
+        ref = np.linalg.lstsq(np.vstack([A, D]), np.concatenate([b, np.zeros(6)]), rcond=None)[0]
+        assert delta.dtype == torch.float64
+        assert np.allclose(delta.numpy(), ref, rtol=1e-9, atol=1e-12), damping
+
+
+class _StubProblem:
+    """Stands in for the renderer-backed problem of one Gauss-Newton step: every render is a view
+    of the requested pose, and the truncated loss of a pose is given by ``loss(pose)``."""
+
+    def __init__(self, loss, cfg):
+        from gsg_core.mapping.tracking import _View
+
+        self.cfg, self.loss, self.jacobians = cfg, loss, 0
+        gen = torch.Generator().manual_seed(0)
+        self.J = torch.randn(1, 10, 4, 6, generator=gen)
+        res = torch.randn(1, 10, 4, generator=gen)
+        one = torch.ones(1, 10)
+        self.view = lambda pose: _View(pose, res, res.abs().sum(-1), one, one[..., None], one)
+
+    def render(self, pose):
+        return self.view(pose)
+
+    def truncated_loss(self, view, thr):
+        return self.loss(view.pose)
+
+    def jacobian(self, view, kind):
+        self.jacobians += 1
+        return self.J
+
+
+def test_damped_step_accepts_only_a_lower_loss():
+    from gsg_core.mapping.tracking import _damped_step, _LMState
+
+    cfg = TrackingConfig(lm_retries=2, jacobian_every=3)
+    inl = torch.ones(1, 10, dtype=torch.bool)
+    start = np.eye(4)
+    # a candidate lowers the loss: taken at once, with the reused Jacobian and the same damping
+    down = _StubProblem(lambda pose: 1.0 if pose is start else 0.5, cfg)
+    lm = _LMState(1e-3, "finite_difference", False, jac=down.J, age=1)
+    step = _damped_step(down, down.view(start), inl, float("inf"), lm)
+    assert step.view is not None and step.loss == 1.0
+    assert not np.array_equal(step.view.pose, start)
+    assert down.jacobians == 0 and lm.damping == 1e-3
+    # every candidate raises it: the reused Jacobian is recomputed first (same damping), then
+    # the damping grows 10x per try, lm_retries + 1 tries in all
+    up = _StubProblem(lambda pose: 1.0 if pose is start else 2.0, cfg)
+    lm = _LMState(1e-3, "finite_difference", False, jac=up.J, age=1)
+    step = _damped_step(up, up.view(start), inl, float("inf"), lm)
+    assert step.view is None and up.jacobians == 1 and lm.age == 0
+    assert lm.damping == pytest.approx(1e-3 * 10**3, rel=1e-12)
+    # equal is not lower
+    flat = _StubProblem(lambda pose: 1.0, cfg)
+    assert _damped_step(flat, flat.view(start), inl, 1.0, _LMState(1e-3, "x", False)).view is None
+
+
 def test_downsample_observation_blocks_and_edges():
     from gsg_core.mapping.tracking import downsample_observation
 

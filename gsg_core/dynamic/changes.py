@@ -416,19 +416,8 @@ class ChangeEvent:
         d = asdict(self)
         if self.type != "moved":
             d.pop("previous_center")
-        return {
-            k: d[k]
-            for k in (
-                "type",
-                "object_id",
-                "label",
-                "center",
-                "previous_center",
-                "frame",
-                "timestamp",
-            )
-            if k in d
-        }
+        keys = ("type", "object_id", "label", "center", "previous_center", "frame", "timestamp")
+        return {k: d[k] for k in keys if k in d}
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""Camera pose refinement by rendering with the Gaussians fixed (issue: dynamic updates).
+"""Camera pose refinement by rendering with the Gaussians fixed.
 
 The pose of a frame is ``pose = init_pose @ se3_exp(xi)`` (increment on the right, in the camera
 frame, docs/conventions.md) and ``xi = (rho, phi)`` [6] minimises
@@ -29,11 +29,17 @@ switches the rule off.
 **Optimisers** (``method``):
 
 - ``gauss_newton`` (default): Levenberg-Marquardt on the same masked L1 loss by iteratively
-  reweighted least squares (each residual weighted by ``1 / max(|r|, eps)``). The residual
-  Jacobian [pixels, 6] comes from six extra forward renders at ``xi + h e_k`` (finite differences;
-  it needs no backward pass and works with every backend). A step is kept only if it lowers the
-  loss truncated at the current outlier threshold; otherwise the damping grows and the step is
-  retried. It runs in two stages: first without the outlier rule until it converges (plain L1 is
+  reweighted least squares. With r [M,4] the residuals of the inlier pixels, W their weights
+  ``1 / max(|r|, eps)`` and J [M,4,6] their Jacobian, a step is
+
+      delta = -(H + lambda diag H)^-1 J^T W r,    H = J^T W J,    pose <- pose @ se3_exp(delta).
+
+  J is analytic, from the rendered image's gradients (``jacobian: image_gradient``,
+  :func:`image_jacobian`), or from six extra forward renders at ``pose @ se3_exp(h e_k)``
+  (``finite_difference``); neither needs a backward pass, so both work with every backend. A
+  step is kept only if it lowers the loss truncated at the current outlier threshold (then
+  lambda /= 3); otherwise lambda grows 10x and the step is retried, at most ``lm_retries``
+  times. It runs in two stages: first without the outlier rule until it converges (plain L1 is
   already robust enough to get close, and it has none of the false minima where a wrong pose
   declares the informative edge pixels outliers and keeps itself), then with the rule from there
   (removes the remaining pull of changed regions). From a 3-5 cm / 2-3 degree error it takes
@@ -61,7 +67,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import torch
@@ -69,6 +75,7 @@ import torch
 from gsg_core.errors import ConfigError, ShapeError, SourceError
 from gsg_core.gaussians import Gaussians
 from gsg_core.geometry import invert_pose_np, se3_exp, so3_log_np
+from gsg_core.rendering import Renderer
 from gsg_core.types import Camera, Frame, PoseSource
 
 log = logging.getLogger(__name__)
@@ -147,6 +154,27 @@ class TrackingConfig:
             raise ConfigError(f"tracking.jacobian_every must be >= 1, got {self.jacobian_every}")
         if self.downsample < 0:
             raise ConfigError(f"tracking.downsample must be >= 0 (0 = auto), got {self.downsample}")
+        for name in ("iterations", "w_color", "w_depth", "lm_retries", "converge_translation",
+                     "converge_rotation", "outlier_floor", "min_pixels"):  # fmt: skip
+            if not getattr(self, name) >= 0 or not np.isfinite(getattr(self, name)):
+                raise ConfigError(f"tracking.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("lr_translation", "lr_rotation", "lm_damping", "fd_step", "irls_eps_color",
+                     "irls_eps_depth", "max_correction_translation",
+                     "max_correction_rotation"):  # fmt: skip
+            if not getattr(self, name) > 0 or not np.isfinite(getattr(self, name)):
+                raise ConfigError(f"tracking.{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.silhouette_threshold <= 1.0:
+            raise ConfigError(
+                f"tracking.silhouette_threshold must be in [0, 1], got {self.silhouette_threshold}"
+            )
+        if not 0.0 < self.lr_decay <= 1.0:
+            raise ConfigError(f"tracking.lr_decay must be in (0, 1], got {self.lr_decay}")
+        if self.converge_patience < 1:
+            raise ConfigError(
+                f"tracking.converge_patience must be >= 1, got {self.converge_patience}"
+            )
+        if np.isnan(self.outlier_factor):
+            raise ConfigError("tracking.outlier_factor must be a number (<= 0 disables), got nan")
 
 
 @dataclass
@@ -203,7 +231,7 @@ def tracking_mask(
 
 
 def _render_error(
-    renderer,
+    renderer: Renderer,
     g: Gaussians,
     camera: Camera,
     pose: torch.Tensor,
@@ -249,40 +277,57 @@ def image_jacobian(
     x = (u - float(camera.cx)) / fx * z
     y = (v - float(camera.cy)) / fy * z
     zs = z.clamp_min(1e-6)
-
-    def grad(a: torch.Tensor, dim: int) -> torch.Tensor:
-        g = torch.zeros_like(a)
-        if dim == 1:
-            g[:, 1:-1] = (a[:, 2:] - a[:, :-2]) / 2
-        else:
-            g[1:-1] = (a[2:] - a[:-2]) / 2
-        return g
-
-    ok = valid.clone()
-    ok[:, 0] = ok[:, -1] = ok[0, :] = ok[-1, :] = False
-    tol = torch.clamp(0.02 * zs, min=edge_jump)
-    for dim in (0, 1):
-        ok &= torch.roll(valid, 1, dim) & torch.roll(valid, -1, dim)
-        # an occlusion edge bends the depth profile; a slanted plane (a floor seen at a grazing
-        # angle, whose neighbours differ by decimetres at low resolution) keeps it straight
-        bend = torch.roll(z, 1, dim) - 2 * z + torch.roll(z, -1, dim)
-        ok &= bend.abs() <= tol
-    gcx = torch.stack([grad(c[..., k], 1) for k in range(3)], -1)  # [H,W,3]
-    gcy = torch.stack([grad(c[..., k], 0) for k in range(3)], -1)
-    gdx, gdy = grad(z, 1), grad(z, 0)
-    # dp'/dxi [H,W,3,6]: -I for rho, [p]x for phi
-    zero, one = torch.zeros_like(z), torch.ones_like(z)
-    dp = torch.stack([
-        torch.stack([-one, zero, zero, zero, -z, y], -1),
-        torch.stack([zero, -one, zero, z, zero, -x], -1),
-        torch.stack([zero, zero, -one, -y, x, zero], -1),
-    ], -2)  # fmt: skip
+    ok = _first_order_pixels(valid, z, torch.clamp(0.02 * zs, min=edge_jump))
+    dp = _point_motion(x, y, z)
     du = (fx / zs)[..., None] * dp[..., 0, :] - (fx * x / zs**2)[..., None] * dp[..., 2, :]
     dv = (fy / zs)[..., None] * dp[..., 1, :] - (fy * y / zs**2)[..., None] * dp[..., 2, :]
+    gcx = torch.stack([_central_difference(c[..., k], 1) for k in range(3)], -1)  # [H,W,3]
+    gcy = torch.stack([_central_difference(c[..., k], 0) for k in range(3)], -1)
+    gdx, gdy = _central_difference(z, 1), _central_difference(z, 0)
     jc = -(gcx[..., None] * du[..., None, :] + gcy[..., None] * dv[..., None, :])  # [H,W,3,6]
     jd = -(gdx[..., None] * du + gdy[..., None] * dv) + dp[..., 2, :]  # [H,W,6]
     J = torch.cat([w_color * jc, w_depth * jd[..., None, :]], -2)
     return (J * ok[..., None, None]).to(torch.float32)
+
+
+def _central_difference(a: torch.Tensor, dim: int) -> torch.Tensor:
+    """(a[i+1] - a[i-1]) / 2 of a [H,W] image along its columns (dim 1) or rows (dim 0); 0 on the
+    first and last column (row)."""
+    g = torch.zeros_like(a)
+    if dim == 1:
+        g[:, 1:-1] = (a[:, 2:] - a[:, :-2]) / 2
+    else:
+        g[1:-1] = (a[2:] - a[:-2]) / 2
+    return g
+
+
+def _first_order_pixels(valid: torch.Tensor, z: torch.Tensor, tol: torch.Tensor) -> torch.Tensor:
+    """[H,W] bool: the pixels an image gradient describes.
+
+    valid: [H,W] bool; z: [H,W] depth (metres); tol: [H,W] largest allowed bend (metres). A pixel
+    is kept when it and its four neighbours are valid, it is off the image border, and the second
+    difference z[i-1] - 2 z[i] + z[i+1] along its row and its column is at most ``tol``: an
+    occlusion edge bends the depth profile, a slanted plane (a floor seen at a grazing angle,
+    whose neighbours differ by decimetres at low resolution) keeps it straight.
+    """
+    ok = valid.clone()
+    ok[:, 0] = ok[:, -1] = ok[0, :] = ok[-1, :] = False
+    for dim in (0, 1):
+        ok &= torch.roll(valid, 1, dim) & torch.roll(valid, -1, dim)
+        bend = torch.roll(z, 1, dim) - 2 * z + torch.roll(z, -1, dim)
+        ok &= bend.abs() <= tol
+    return ok
+
+
+def _point_motion(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """dp'/dxi [H,W,3,6] of the camera-frame points p = (x, y, z) [H,W] each, for
+    p' = p - rho + p x phi: -I for rho, [p]x for phi."""
+    zero, one = torch.zeros_like(z), torch.ones_like(z)
+    return torch.stack([
+        torch.stack([-one, zero, zero, zero, -z, y], -1),
+        torch.stack([zero, -one, zero, z, zero, -x], -1),
+        torch.stack([zero, zero, -one, -y, x, zero], -1),
+    ], -2)  # fmt: skip
 
 
 _OUTPUTS = frozenset({"color", "depth", "silhouette"})
@@ -328,7 +373,7 @@ def downsample_observation(
 
 
 def refine_pose(
-    renderer,
+    renderer: Renderer,
     gaussians: Gaussians,
     camera: Camera,
     rgb: torch.Tensor,
@@ -364,140 +409,270 @@ def _not_refined(init: np.ndarray, t0: float) -> TrackingResult:
     return TrackingResult(init, init, 0, False, nan, nan, 0.0, False, time.perf_counter() - t0)
 
 
-def _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg) -> TrackingResult:
+def _refine_gauss_newton(renderer: Renderer, g: Gaussians, camera: Camera, rgb: torch.Tensor,
+                         depth: torch.Tensor, init: np.ndarray,
+                         cfg: TrackingConfig) -> TrackingResult:  # fmt: skip
+    """Levenberg-Marquardt / IRLS refinement of ``init`` [4,4] (module docstring).
+
+    Renders at the initial pose and gives up (the initial pose, ``refined=False``) with fewer than
+    ``min_pixels`` inliers; otherwise runs the stages of :func:`_stages`, each from where the one
+    before stopped, and reports the mean inlier error at the initial and the final pose under the
+    full outlier rule.
+    """
     t0 = time.perf_counter()
-    dev = g.means.device
-    eps = torch.tensor(
-        [cfg.irls_eps_color] * 3 + [cfg.irls_eps_depth], dtype=torch.float32, device=dev
-    )
-
-    def at(pose: np.ndarray):
-        """(residuals, error, silhouette, view = (colour, depth, silhouette)) rendered at pose."""
-        res, e, sil, color, d_hat = _render_error(
-            renderer,
-            g,
-            camera,
-            torch.as_tensor(pose, dtype=torch.float32, device=dev),
-            rgb,
-            depth,
-            cfg,
-        )
-        return res, e, sil, (color, d_hat, sil)
-
-    def masks(e: torch.Tensor, sil: torch.Tensor, stage_cfg: TrackingConfig):
-        valid, inl = tracking_mask(e, sil, depth, stage_cfg)
-        thr = float(e[inl].max()) if bool(inl.any()) else float("inf")
-        return valid, inl, thr
-
-    def truncated(e: torch.Tensor, sil: torch.Tensor, thr: float) -> float:
-        valid = (sil > cfg.silhouette_threshold) & (depth > 0)
-        n = int(valid.sum())
-        return float(e[valid].clamp(max=thr).mean()) if n >= cfg.min_pixels else float("inf")
-
-    def jacobian(pose: np.ndarray, r0: torch.Tensor, view: tuple, kind: str) -> torch.Tensor:
-        """Residual Jacobian [H,W,4,6] at ``pose``: forward differences (six renders) or the
-        analytic image-gradient one of ``view`` = (colour, depth, silhouette) rendered there."""
-        if kind == "image_gradient":
-            color, d_hat, sil = view
-            valid = sil > cfg.silhouette_threshold
-            return image_jacobian(color, d_hat, valid, camera, cfg.w_color, cfg.w_depth)
-        cols = []
-        for k in range(6):
-            xi = torch.zeros(6, dtype=torch.float64)
-            xi[k] = h
-            rk = at(pose @ se3_exp(xi).numpy())[0]
-            cols.append((rk - r0) / h)
-        return torch.stack(cols, -1)
-
-    # stage 1 without the outlier rule (plain L1 is robust enough to get close and has no false
-    # minima where the informative pixels are declared outliers), stage 2 with it
-    stages = [replace(cfg, outlier_factor=0.0)] if cfg.outlier_factor > 0 else []
-    stages.append(cfg)
+    problem = _PoseProblem(renderer, g, camera, rgb, depth, cfg)
     with torch.no_grad():
-        pose = init
-        res, e, sil, view = at(pose)
-        valid, inl, thr = masks(e, sil, cfg)
+        view = problem.render(init)
+        _, inl, _ = problem.masks(view, cfg)
         if int(inl.sum()) < cfg.min_pixels:
             return _not_refined(init, t0)
-        initial_loss = float(e[inl].mean())
+        initial_loss = float(view.error[inl].mean())
         steps, converged = 0, False
-        h = cfg.fd_step
-        for stage_cfg in stages:
-            valid, inl, thr = masks(e, sil, stage_cfg)
-            lam, converged = cfg.lm_damping, False
-            J, J_age, kind = None, 0, cfg.jacobian
-            # each stage ends with finite-difference steps from where the image Jacobian
-            # stopped (polish): the first-order image model can stall short of the minimum
-            polish = cfg.polish and kind == "image_gradient"
-            while steps < cfg.iterations:
-                if converged:
-                    if not polish:
-                        break
-                    polish, converged, J, kind = False, False, None, "finite_difference"
-                    lam = cfg.lm_damping
-                r0 = res[inl]  # [M,4]
-                cur = truncated(e, sil, thr)
-                accepted, fresh = False, False
-                tries = 0
-                while tries <= cfg.lm_retries:
-                    if J is None or J_age >= cfg.jacobian_every:
-                        J, J_age, fresh = jacobian(pose, res, view, kind), 0, True
-                    Jm = J[inl].double()  # [M,4,6]
-                    w = 1.0 / r0.abs().clamp_min(eps).double()  # IRLS weights of the L1 loss
-                    H = torch.einsum("mck,mc,mcl->kl", Jm, w, Jm)
-                    grad = torch.einsum("mck,mc,mc->k", Jm, w, r0.double())
-                    A = H + lam * torch.diag(torch.diag(H).clamp_min(1e-12))
-                    delta = -torch.linalg.solve(A, grad)
-                    cand = pose @ se3_exp(delta).numpy()
-                    res_c, e_c, sil_c, view_c = at(cand)
-                    if truncated(e_c, sil_c, thr) < cur:
-                        accepted = True
-                        break
-                    if not fresh:
-                        J_age = cfg.jacobian_every  # a stale Jacobian failed: refresh, same damping
-                        continue
-                    lam *= 10.0
-                    tries += 1
-                steps += 1
-                J_age += 1
-                log.debug(
-                    "gn step %d: accepted=%s lam=%.1e |d_rho|=%.1e |d_phi|=%.1e loss=%.5f",
-                    steps,
-                    accepted,
-                    lam,
-                    float(delta[:3].norm()),
-                    float(delta[3:].norm()),
-                    cur,
-                )
-                if not accepted:
-                    converged = True  # no step lowers the loss: a minimum (to the damping's scale)
-                    continue
-                lam = max(lam / 3.0, 1e-9)
-                pose, res, e, sil, view = cand, res_c, e_c, sil_c, view_c
-                valid, inl, thr = masks(e, sil, stage_cfg)
-                if int(inl.sum()) < cfg.min_pixels:
-                    break
-                converged = (
-                    float(delta[:3].norm()) < cfg.converge_translation
-                    and float(delta[3:].norm()) < cfg.converge_rotation
-                )
-        valid, inl, _ = masks(e, sil, cfg)
-        final_loss = float(e[inl].mean()) if bool(inl.any()) else float("nan")
-        inl_frac = int(inl.sum()) / max(int(valid.sum()), 1)
+        for stage_cfg in _stages(cfg):
+            view, steps, converged = _run_stage(problem, view, stage_cfg, steps)
+        valid, inl, _ = problem.masks(view, cfg)
+        final_loss = float(view.error[inl].mean()) if bool(inl.any()) else float("nan")
+        inlier_fraction = int(inl.sum()) / max(int(valid.sum()), 1)
     return TrackingResult(
-        np.asarray(pose, dtype=np.float64),
+        np.asarray(view.pose, dtype=np.float64),
         init,
         steps,
         converged,
         initial_loss,
         final_loss,
-        inl_frac,
+        inlier_fraction,
         True,
         time.perf_counter() - t0,
     )
 
 
-def _refine_adam(renderer, g, camera, rgb, depth, init, cfg) -> TrackingResult:
+@dataclass(frozen=True)
+class _View:
+    """A render at one pose compared with the observation.
+
+    pose: [4,4] float64 camera-to-world; residual: [H,W,4] float32 r = (w_c (C^ - C), w_d (D^ - D));
+    error: [H,W] per-pixel error e = |r|_1; silhouette: [H,W] S^; color: [H,W,3] C^;
+    depth: [H,W] D^ (D^ / S^ with ``normalize_depth``).
+    """
+
+    pose: np.ndarray
+    residual: torch.Tensor
+    error: torch.Tensor
+    silhouette: torch.Tensor
+    color: torch.Tensor
+    depth: torch.Tensor
+
+
+@dataclass(frozen=True)
+class _PoseProblem:
+    """What one Gauss-Newton refinement holds fixed: the detached map, the camera, the observation
+    (rgb [H,W,3] in [0,1], depth [H,W] metres, 0 = invalid) and the config."""
+
+    renderer: object
+    gaussians: Gaussians
+    camera: Camera
+    rgb: torch.Tensor
+    depth: torch.Tensor
+    cfg: TrackingConfig
+
+    def render(self, pose: np.ndarray) -> _View:
+        """The view at ``pose`` [4,4] float64 (handed to the renderer as float32)."""
+        p = torch.as_tensor(pose, dtype=torch.float32, device=self.gaussians.means.device)
+        res, e, sil, color, d_hat = _render_error(
+            self.renderer, self.gaussians, self.camera, p, self.rgb, self.depth, self.cfg
+        )
+        return _View(pose, res, e, sil, color, d_hat)
+
+    def masks(
+        self, view: _View, stage_cfg: TrackingConfig
+    ) -> tuple[torch.Tensor, torch.Tensor, float]:
+        """(valid [H,W] bool, inlier [H,W] bool, thr) of ``view`` under ``stage_cfg``'s outlier
+        rule (:func:`tracking_mask`); thr = the largest inlier error (inf without inliers)."""
+        valid, inl = tracking_mask(view.error, view.silhouette, self.depth, stage_cfg)
+        thr = float(view.error[inl].max()) if bool(inl.any()) else float("inf")
+        return valid, inl, thr
+
+    def truncated_loss(self, view: _View, thr: float) -> float:
+        """The loss of the acceptance test: mean of min(e_p, thr) over the pixels with S^_p above
+        the threshold and D_p > 0; inf when fewer than ``min_pixels`` pixels are such."""
+        valid = (view.silhouette > self.cfg.silhouette_threshold) & (self.depth > 0)
+        if int(valid.sum()) < self.cfg.min_pixels:
+            return float("inf")
+        return float(view.error[valid].clamp(max=thr).mean())
+
+    def jacobian(self, view: _View, kind: str) -> torch.Tensor:
+        """Residual Jacobian dr/dxi [H,W,4,6] at ``view.pose``.
+
+        ``image_gradient``: the analytic one of the colour and depth rendered there
+        (:func:`image_jacobian`, no render). ``finite_difference``: forward differences
+        (r(pose @ se3_exp(h e_k)) - r(pose)) / h for k = 1..6, h = ``fd_step`` (six renders).
+        """
+        cfg = self.cfg
+        if kind == "image_gradient":
+            valid = view.silhouette > cfg.silhouette_threshold
+            return image_jacobian(
+                view.color, view.depth, valid, self.camera, cfg.w_color, cfg.w_depth
+            )
+        h = cfg.fd_step
+        cols = []
+        for k in range(6):
+            xi = torch.zeros(6, dtype=torch.float64)
+            xi[k] = h
+            shifted = self.render(view.pose @ se3_exp(xi).numpy())
+            cols.append((shifted.residual - view.residual) / h)
+        return torch.stack(cols, -1)
+
+
+def _stages(cfg: TrackingConfig) -> list[TrackingConfig]:
+    """The configs of the Gauss-Newton stages: first without the outlier rule (plain L1 is robust
+    enough to get close and has none of the false minima where a wrong pose declares the
+    informative pixels outliers and keeps itself), then with it; one stage when it is off."""
+    first = [replace(cfg, outlier_factor=0.0)] if cfg.outlier_factor > 0 else []
+    return [*first, cfg]
+
+
+@dataclass
+class _LMState:
+    """Levenberg-Marquardt state carried from step to step within one stage."""
+
+    damping: float
+    """lambda, relative to the Hessian's diagonal."""
+    kind: str
+    """The Jacobian in use: ``image_gradient`` or ``finite_difference``."""
+    polish: bool
+    """Once ``kind`` has converged, go on with finite-difference Jacobians."""
+    jac: torch.Tensor | None = None
+    """The Jacobian [H,W,4,6] being reused; None: compute one at the next step."""
+    age: int = 0
+    """Steps taken since ``jac`` was computed."""
+
+
+class _Step(NamedTuple):
+    """Outcome of one damped step (:func:`_damped_step`)."""
+
+    view: _View | None
+    """The view at the accepted pose; None when no damping tried lowered the loss."""
+    delta: torch.Tensor
+    """The last increment tried, [6] float64 (rho, phi)."""
+    loss: float
+    """The truncated loss at the pose the step started from."""
+
+
+def _run_stage(
+    problem: _PoseProblem, view: _View, stage_cfg: TrackingConfig, steps: int
+) -> tuple[_View, int, bool]:
+    """Damped Gauss-Newton steps from ``view`` under ``stage_cfg``'s outlier rule.
+
+    ``steps``: steps taken by the stages before. The stage ends when it has converged (for the
+    Jacobian kind it polishes with too, with ``polish``), after ``iterations`` steps in all, or when
+    an accepted pose keeps fewer than ``min_pixels`` inliers. A step with no acceptable increment
+    counts as converged (a minimum to the damping's scale). Returns (the view at the last
+    accepted pose, steps in all, converged).
+    """
+    cfg = problem.cfg
+    lm = _LMState(cfg.lm_damping, cfg.jacobian, cfg.polish and cfg.jacobian == "image_gradient")
+    _, inl, thr = problem.masks(view, stage_cfg)
+    converged = False
+    while steps < cfg.iterations:
+        if converged:
+            if not lm.polish:
+                break
+            # the first-order image model can stall short of the minimum: finish it with
+            # finite-difference Jacobians from where it stopped
+            lm = replace(
+                lm, damping=cfg.lm_damping, kind="finite_difference", polish=False, jac=None
+            )
+            converged = False
+        step = _damped_step(problem, view, inl, thr, lm)
+        steps += 1
+        lm.age += 1
+        log.debug(
+            "gn step %d: accepted=%s lam=%.1e |d_rho|=%.1e |d_phi|=%.1e loss=%.5f",
+            steps,
+            step.view is not None,
+            lm.damping,
+            float(step.delta[:3].norm()),
+            float(step.delta[3:].norm()),
+            step.loss,
+        )
+        if step.view is None:
+            converged = True
+            continue
+        lm.damping = max(lm.damping / 3.0, 1e-9)
+        view = step.view
+        _, inl, thr = problem.masks(view, stage_cfg)
+        if int(inl.sum()) < cfg.min_pixels:
+            break
+        converged = _step_converged(step.delta, cfg)
+    return view, steps, converged
+
+
+def _damped_step(
+    problem: _PoseProblem, view: _View, inl: torch.Tensor, thr: float, lm: _LMState
+) -> _Step:
+    """Try increments from ``view`` until one passes the acceptance test.
+
+    inl: [H,W] bool, the pixels whose residuals enter the normal equations; thr: the truncation of
+    :meth:`_PoseProblem.truncated_loss`. An increment is accepted when the truncated loss at
+    ``view.pose @ se3_exp(delta)`` is below the one at ``view.pose``. A rejected increment from a
+    reused Jacobian recomputes the Jacobian at the same damping; one from a fresh Jacobian
+    multiplies the damping by 10, at most ``lm_retries`` times. Updates ``lm`` (damping, Jacobian).
+    """
+    cfg = problem.cfg
+    r = view.residual[inl]  # [M,4]
+    w = _irls_weights(r, cfg)
+    loss = problem.truncated_loss(view, thr)
+    fresh, tries = False, 0
+    while tries <= cfg.lm_retries:
+        if lm.jac is None or lm.age >= cfg.jacobian_every:
+            lm.jac, lm.age, fresh = problem.jacobian(view, lm.kind), 0, True
+        delta = _lm_increment(lm.jac[inl].double(), w, r.double(), lm.damping)
+        cand = problem.render(view.pose @ se3_exp(delta).numpy())
+        if problem.truncated_loss(cand, thr) < loss:
+            return _Step(cand, delta, loss)
+        if fresh:
+            lm.damping *= 10.0
+            tries += 1
+        else:
+            lm.age = cfg.jacobian_every  # a reused Jacobian failed: refresh it first
+    return _Step(None, delta, loss)
+
+
+def _irls_weights(r: torch.Tensor, cfg: TrackingConfig) -> torch.Tensor:
+    """IRLS weights [M,4] float64 of the L1 loss for residuals r [M,4]: 1 / max(|r|, eps), with
+    eps = ``irls_eps_color`` for the three colour channels and ``irls_eps_depth`` for depth."""
+    eps = torch.tensor(
+        [cfg.irls_eps_color] * 3 + [cfg.irls_eps_depth], dtype=torch.float32, device=r.device
+    )
+    return 1.0 / r.abs().clamp_min(eps).double()
+
+
+def _lm_increment(
+    J: torch.Tensor, w: torch.Tensor, r: torch.Tensor, damping: float
+) -> torch.Tensor:
+    """The damped normal equations' solution delta [6] float64.
+
+    J: [M,4,6] residual Jacobian rows, w: [M,4] IRLS weights, r: [M,4] residuals (float64):
+        H = sum_mc w_mc J_mc^T J_mc,    g = sum_mc w_mc r_mc J_mc,
+        delta = -(H + damping diag(max(diag H, 1e-12)))^-1 g.
+    """
+    H = torch.einsum("mck,mc,mcl->kl", J, w, J)
+    g = torch.einsum("mck,mc,mc->k", J, w, r)
+    A = H + damping * torch.diag(torch.diag(H).clamp_min(1e-12))
+    return -torch.linalg.solve(A, g)
+
+
+def _step_converged(delta: torch.Tensor, cfg: TrackingConfig) -> bool:
+    """The convergence test: the increment delta [6] = (rho, phi) moved the camera less than
+    ``converge_translation`` (metres) and turned it less than ``converge_rotation`` (radians)."""
+    return (
+        float(delta[:3].norm()) < cfg.converge_translation
+        and float(delta[3:].norm()) < cfg.converge_rotation
+    )
+
+
+def _refine_adam(renderer: Renderer, g: Gaussians, camera: Camera, rgb: torch.Tensor,
+                 depth: torch.Tensor, init: np.ndarray, cfg: TrackingConfig) -> TrackingResult:  # fmt: skip
     t0 = time.perf_counter()
     dev = g.means.device
     base = torch.as_tensor(init, dtype=torch.float32, device=dev)
@@ -580,7 +755,7 @@ def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
 class Tracker:
     """Per-sequence state around :func:`refine_pose`: initial guesses and the refined trajectory."""
 
-    def __init__(self, renderer, cfg: TrackingConfig) -> None:
+    def __init__(self, renderer: Renderer, cfg: TrackingConfig) -> None:
         self.renderer = renderer
         self.cfg = cfg
         self.refined: list[np.ndarray] = []

@@ -244,16 +244,9 @@ def _set_threads(threads: int) -> int:
     return n
 
 
-def render(
-    gaussians: Gaussians,
-    camera: Camera,
-    pose: torch.Tensor,
-    *,
-    outputs: frozenset[str] = ALL_OUTPUTS,
-    subset: torch.Tensor | None = None,
-    tile_size: int = 16,
-    threads: int = 0,
-) -> RenderOutput:
+def render(gaussians: Gaussians, camera: Camera, pose: torch.Tensor, *,
+           outputs: frozenset[str] = ALL_OUTPUTS, subset: torch.Tensor | None = None,
+           tile_size: int = 16, threads: int = 0) -> RenderOutput:  # fmt: skip
     """Render ``gaussians`` from camera-to-world ``pose`` [4,4]; see ``gsg_core.rendering``.
 
     Images are float32 whatever the input dtype (the kernels are float64 inside).

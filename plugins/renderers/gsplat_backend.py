@@ -78,16 +78,9 @@ def _two_component_radii() -> bool:
     return (major, minor) >= (1, 5)
 
 
-def render(
-    gaussians: Gaussians,
-    camera: Camera,
-    pose: torch.Tensor,
-    *,
-    outputs: frozenset[str] = ALL_OUTPUTS,
-    subset: torch.Tensor | None = None,
-    tile_size: int = 16,
-    device: str = "cuda",
-) -> RenderOutput:
+def render(gaussians: Gaussians, camera: Camera, pose: torch.Tensor, *,
+           outputs: frozenset[str] = ALL_OUTPUTS, subset: torch.Tensor | None = None,
+           tile_size: int = 16, device: str = "cuda") -> RenderOutput:  # fmt: skip
     """Render ``gaussians`` from camera-to-world ``pose`` [4,4]; see ``gsg_core.rendering`` and the
     module docstring for gsplat's two deviations. Results are on the Gaussians' device."""
     from gsplat import isect_offset_encode, isect_tiles, rasterize_to_pixels

@@ -75,15 +75,9 @@ def _tile_weights(
     return torch.where(contrib, alpha * T, torch.zeros_like(alpha)), contrib
 
 
-def render(
-    gaussians: Gaussians,
-    camera: Camera,
-    pose: torch.Tensor,
-    *,
-    outputs: frozenset[str] = ALL_OUTPUTS,
-    subset: torch.Tensor | None = None,
-    tile_size: int = 16,
-) -> RenderOutput:
+def render(gaussians: Gaussians, camera: Camera, pose: torch.Tensor, *,
+           outputs: frozenset[str] = ALL_OUTPUTS, subset: torch.Tensor | None = None,
+           tile_size: int = 16) -> RenderOutput:  # fmt: skip
     """Render ``gaussians`` from camera-to-world ``pose`` [4,4]; see ``gsg_core.rendering``.
 
     Images come out in the dtype of ``gaussians.means`` (float32 normally, float64 for gradcheck).
