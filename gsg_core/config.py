@@ -18,12 +18,18 @@ import typing
 from collections.abc import Sequence
 from dataclasses import MISSING, dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Union
+from typing import TYPE_CHECKING, Any, Literal, Union
 
 import yaml
 
 from gsg_core.errors import ConfigError
 from gsg_core.registry import Registry
+
+if TYPE_CHECKING:  # the section classes import torch kernels; core_sections() loads them on use
+    from gsg_core.dynamic.changes import UpdateConfig
+    from gsg_core.graph.scene_graph import GraphConfig
+    from gsg_core.mapping.mapper import MappingConfig
+    from gsg_core.mapping.tracking import TrackingConfig
 
 _EXPONENT_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+$")
 """A number in exponent form without a dot (``1e-3``), which YAML 1.1 leaves a string."""
@@ -35,6 +41,7 @@ PLUGIN_SECTIONS = {
     "embedder": "embedder",
     "renderer": "renderer",
     "llm": "llm",
+    "viewer": "viewer",
 }
 """Config section -> plugin kind."""
 
@@ -45,6 +52,7 @@ DEFAULT_TYPES = {
     "embedder": "label_text",
     "renderer": "auto",
     "llm": "rules",
+    "viewer": "none",
 }
 
 RENDERER_PREFERENCE = ("gsplat", "cpu", "torch_reference")
@@ -84,10 +92,11 @@ class RunConfig:
     embedder: ComponentConfig
     renderer: ComponentConfig
     llm: ComponentConfig
-    mapping: Any
-    tracking: Any
-    update: Any
-    graph: Any
+    viewer: ComponentConfig
+    mapping: MappingConfig
+    tracking: TrackingConfig
+    update: UpdateConfig
+    graph: GraphConfig
     origin: str = field(default="<defaults>", compare=False)
     """The file it came from, for messages."""
 

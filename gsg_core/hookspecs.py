@@ -68,24 +68,86 @@ def gsg_register_llms() -> list:
     """
 
 
-# --- Phase 2: a run (called by the mapping loop; all optional) -----------------------------------
+@hookspec
+def gsg_register_viewers() -> list:
+    """Viewers and loggers fed by the run-phase hooks below (e.g. a rerun recording).
+
+    :returns: a list of ``PluginSpec(kind="viewer")``; the factory returns a
+        :class:`gsg_core.interfaces.Viewer`, an object whose ``@hookimpl`` methods implement any of
+        the run-phase hooks; the run loop registers it for the length of a run.
+    """
+
+
+# --- Phase 2: a run (called by the run loop, gsg_core.run; all optional) -------------------------
+# An implementation may take any subset of a hook's arguments (pluggy passes those it names).
 
 
 @hookspec
-def gsg_frame_done(frame_index: int, n_gaussians: int, n_objects: int) -> None:
+def gsg_run_started(command: str, out: str) -> None:
+    """Called once before the first frame.
+
+    :param command: ``"run"`` or ``"update"``
+    :param out: the map folder the run writes
+    """
+
+
+@hookspec
+def gsg_frame_done(
+    frame_index: int,
+    n_gaussians: int,
+    n_objects: int,
+    timestamp: float,
+    pose: object,
+    rgb: object,
+    depth: object,
+    camera: object,
+) -> None:
     """Called after each mapped frame, e.g. for a live viewer or a logger.
 
     :param frame_index: index of the frame just mapped
     :param n_gaussians: size of the map afterwards
     :param n_objects: number of objects afterwards
+    :param timestamp: the frame's time, seconds
+    :param pose: [4,4] float64 numpy camera-to-world pose the frame was mapped with
+    :param rgb: [H,W,3] uint8 numpy colour image
+    :param depth: [H,W] float32 numpy depth, metres (0 = invalid)
+    :param camera: the frame's :class:`gsg_core.types.Camera`
+    """
+
+
+@hookspec
+def gsg_map_snapshot(snapshot: object) -> None:
+    """Called after each mapped frame with the map as it stands, when some plugin implements it
+    (making the snapshot costs a copy of the object table).
+
+    :param snapshot: a :class:`gsg_core.snapshot.MapSnapshot` (immutable: safe to keep and to
+        read from another thread)
+    """
+
+
+@hookspec
+def gsg_map_saved(path: str, final: bool) -> None:
+    """Called after each save of the map (a checkpoint, or the final save).
+
+    :param path: the map folder
+    :param final: True for the save at the end of the run
     """
 
 
 @hookspec
 def gsg_change_event(event: dict) -> None:
-    """Called for every change event the update loop writes to changes.jsonl.
+    """Called for every change event the run writes to changes.jsonl (after the final save).
 
     :param event: the event as written (type, object_id, label, center, frame, timestamp, ...)
+    """
+
+
+@hookspec
+def gsg_run_finished(out: str, ok: bool) -> None:
+    """Called once when the run ends, also when it fails.
+
+    :param out: the map folder
+    :param ok: whether the run finished and saved its map
     """
 
 
@@ -96,5 +158,6 @@ REGISTRATION_HOOKS = {
     "embedder": "gsg_register_embedders",
     "renderer": "gsg_register_renderers",
     "llm": "gsg_register_llms",
+    "viewer": "gsg_register_viewers",
 }
 """Plugin kind -> the hook that registers it."""

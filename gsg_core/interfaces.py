@@ -159,3 +159,12 @@ def source_length(source: object) -> int | None:
     streams; this calls ``__len__`` itself."""
     n = type(source).__len__(source)  # type: ignore[attr-defined]
     return None if n < 0 else int(n)
+
+
+@runtime_checkable
+class Viewer(Protocol):
+    """A live viewer or logger: its ``@hookimpl`` methods implement any of the run-phase hooks
+    (gsg_core.hookspecs); the run loop registers it for the length of a run, then closes it."""
+
+    def close(self) -> None:
+        """Flush and release what the viewer holds (a file, a connection)."""

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from gsg_core.config import RunConfig
-from gsg_core.interfaces import Detector, Embedder, FrameSource, LLMClassifier, Segmenter
+from gsg_core.interfaces import Detector, Embedder, FrameSource, LLMClassifier, Segmenter, Viewer
 from gsg_core.registry import Registry, default_registry
 from gsg_core.rendering import Renderer
 from gsg_core.types import Detection, Frame
@@ -37,6 +37,8 @@ class Components:
     perception: Perception
     renderer: Renderer
     llm: LLMClassifier
+    viewer: Viewer
+    """Registered for the run-phase hooks while a run lasts (``none``: a viewer that does nothing)."""
 
 
 def build(
@@ -47,8 +49,7 @@ def build(
 
     def make(section: str) -> Any:
         comp = getattr(config, section)
-        kind = "llm" if section == "llm" else section
-        return reg.create(kind, comp.type, comp.options)
+        return reg.create(section, comp.type, comp.options)
 
     perception = Perception(make("detector"), make("segmenter"), make("embedder"))
     return Components(
@@ -56,6 +57,7 @@ def build(
         perception=perception,
         renderer=make("renderer"),
         llm=make("llm"),
+        viewer=make("viewer"),
     )
 
 

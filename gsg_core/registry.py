@@ -15,7 +15,8 @@ import inspect
 import logging
 import sys
 import traceback
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -248,6 +249,21 @@ class Registry:
         """The pluggy hook relay, for the run-phase hooks (``registry.hook().gsg_frame_done(...)``)."""
         return self.pm.hook
 
+    @contextmanager
+    def listening(self, *listeners: Any) -> Iterator[None]:
+        """Register objects with ``@hookimpl`` methods (a viewer, a server) for the run-phase hooks
+        while the block runs; unregistered afterwards, also on error."""
+        names = []
+        try:
+            for obj in listeners:
+                name = f"listener:{id(obj)}"
+                self.pm.register(obj, name=name)
+                names.append(name)
+            yield
+        finally:
+            for name in names:
+                self.pm.unregister(name=name)
+
 
 def kind_protocol(kind: str) -> type:
     """The Protocol a factory of ``kind`` must return (gsg_core.interfaces, gsg_core.rendering)."""
@@ -260,6 +276,7 @@ def kind_protocol(kind: str) -> type:
         "embedder": interfaces.Embedder,
         "renderer": rendering.Renderer,
         "llm": interfaces.LLMClassifier,
+        "viewer": interfaces.Viewer,
     }[kind]
 
 

@@ -56,6 +56,7 @@ from gsg_core.mapping.mapper import Mapper, MappingConfig, MapState, is_held_out
 from gsg_core.mapping.tracking import Tracker, frame_tensors
 from gsg_core.pipeline import Components, build
 from gsg_core.registry import default_registry
+from gsg_core.snapshot import take_snapshot
 from gsg_core.types import Frame
 
 log = logging.getLogger(__name__)
@@ -100,6 +101,15 @@ class RunSetup:
     nothing new just saves the map again)."""
     saved: SavedMap | None = None
     """The map this run started from (resume or update)."""
+    command: str = "run"
+    """``"run"`` or ``"update"`` (for the ``gsg_run_started`` hook)."""
+    listeners: tuple[object, ...] = ()
+    """Objects with ``@hookimpl`` methods registered for the run-phase hooks (a live server)."""
+
+    @property
+    def mapped_before(self) -> int:
+        """Frames the map had mapped before this run."""
+        return int(self.saved.manifest.stats.get("frames_mapped", 0)) if self.saved else 0
 
 
 @dataclass
@@ -133,14 +143,38 @@ class LoopRecord:
 def run_loop(config: RunConfig, out: Path, comps: Components, setup: RunSetup,
              progress: Progress | None = None) -> LoopRecord:  # fmt: skip
     """Map the source into ``setup.state`` frame by frame, then finish the map and save it to
-    ``out`` (the module docstring gives the order)."""
+    ``out`` (the module docstring gives the order). The viewer and ``listeners`` (objects with
+    ``@hookimpl`` methods, e.g. a server) get the run-phase hooks while it runs."""
+    registry = default_registry()
+    hook = registry.hook()
+    ok = False
+    try:
+        with registry.listening(comps.viewer, *setup.listeners):
+            hook.gsg_run_started(command=setup.command, out=str(out))
+            try:
+                rec = _map_frames(config, out, comps, setup, progress)
+                rec = _finish(config, out, comps, setup, rec)
+                ok = True
+            finally:
+                hook.gsg_run_finished(out=str(out), ok=ok)
+    finally:
+        comps.viewer.close()
+    if rec.llm_error is not None:
+        raise LLMError(f"{rec.llm_error} (the map was saved to {out} with those objects' "
+                       "categories unknown: null in objects.json)")  # fmt: skip
+    return rec
+
+
+def _map_frames(config: RunConfig, out: Path, comps: Components, setup: RunSetup,
+                progress: Progress | None) -> LoopRecord:  # fmt: skip
+    """The per-frame part of the loop."""
     state, mcfg = setup.state, setup.mapping
     rec = LoopRecord(held_out=setup.held_out)
     mapper = Mapper(mcfg, comps.renderer, state)
     tracker = Tracker(comps.renderer, config.tracking)
     hook = default_registry().hook()
+    snapshots = bool(hook.gsg_map_snapshot.get_hookimpls())
     seen_base = state.frames_seen
-    mapped_before = state.frames_mapped
     reader = frames = prefetch(comps.source, mcfg.prefetch_frames)
     if progress is not None:
         frames = progress(frames, total=_expected_frames(comps, mcfg), desc=setup.desc)
@@ -170,7 +204,13 @@ def run_loop(config: RunConfig, out: Path, comps: Components, setup: RunSetup,
                   report.n_new_objects, report.n_added, report.n_pruned, report.n_gaussians,
                   report.loss, rec.seconds[-1])  # fmt: skip
         hook.gsg_frame_done(frame_index=frame.index, n_gaussians=report.n_gaussians,
-                            n_objects=len(state.objects))  # fmt: skip
+                            n_objects=len(state.objects), timestamp=frame.timestamp,
+                            pose=np.asarray(pose, np.float64), rgb=frame.rgb, depth=frame.depth,
+                            camera=frame.camera)  # fmt: skip
+        if snapshots:
+            hook.gsg_map_snapshot(snapshot=take_snapshot(
+                state.gaussians, state.objects, frame_index=frame.index,
+                frames_seen=state.frames_seen, camera=frame.camera, pose=pose))  # fmt: skip
         if setup.checkpoints and mcfg.checkpoint_every and (
             state.frames_mapped % mcfg.checkpoint_every == 0
         ):
@@ -178,7 +218,15 @@ def run_loop(config: RunConfig, out: Path, comps: Components, setup: RunSetup,
     reader.close()  # stops the read-ahead thread after a max_frames break
     if state.frames_mapped == 0 or (setup.needs_frames and rec.frames == 0):
         raise SourceError(f"the source ({config.source.type}) gave no frames to map")
+    return rec
 
+
+def _finish(config: RunConfig, out: Path, comps: Components, setup: RunSetup,
+            rec: LoopRecord) -> LoopRecord:  # fmt: skip
+    """The end of the loop: final pass, change events, scene graph, save, events announced."""
+    state, mcfg = setup.state, setup.mapping
+    mapper = Mapper(mcfg, comps.renderer, state)
+    mapped_before = setup.mapped_before
     if setup.final_pass and mcfg.final_iterations and state.frames_mapped > mapped_before:
         t_refine = time.perf_counter()
         mapper.refine()
@@ -191,9 +239,6 @@ def run_loop(config: RunConfig, out: Path, comps: Components, setup: RunSetup,
     _save(out, config, setup, rec, graph=sg.graph_to_dict(graph))
     if rec.events is not None:
         announce_events(rec.events)
-    if rec.llm_error is not None:
-        raise LLMError(f"{rec.llm_error} (the map was saved to {out} with those objects' "
-                       "categories unknown: null in objects.json)")  # fmt: skip
     return rec
 
 
@@ -265,6 +310,7 @@ def _save(out: Path, config: RunConfig, setup: RunSetup, rec: LoopRecord,
     save_map(out, state.gaussians, state.objects, frames_seen=state.frames_seen, graph=graph,
              config=config_to_dict(config), keyframes=state.keyframes,
              stats=_stats(setup, rec), extra_files=extra)  # fmt: skip
+    default_registry().hook().gsg_map_saved(path=str(out), final=graph is not None)
 
 
 def _stats(setup: RunSetup, rec: LoopRecord) -> dict[str, Any]:
@@ -319,17 +365,19 @@ def run_mapping(
     components: Components | None = None,
     resume: str | Path | None = None,
     progress: Progress | None = None,
+    listeners: tuple[object, ...] = (),
 ) -> RunResult:
     """Map the configured source into ``out`` (map format v1), saving every
     ``mapping.checkpoint_every`` frames and at the end.
 
     components: built from the config when None; resume: a saved map to continue from (its
-    frames_seen frames are skipped).
+    frames_seen frames are skipped); listeners: objects with ``@hookimpl`` methods that get the
+    run-phase hooks (e.g. a live server).
     """
     t_start = time.perf_counter()
     out = Path(out)
     comps = components or build(config)
-    setup = mapping_setup(config, comps, resume)
+    setup = replace(mapping_setup(config, comps, resume), listeners=listeners)
     resumed_from = setup.state.frames_seen
     rec = run_loop(config, out, comps, setup, progress)
     state = setup.state
@@ -478,14 +526,15 @@ def run_update(
     *,
     components: Components | None = None,
     progress: Progress | None = None,
+    listeners: tuple[object, ...] = (),
 ) -> UpdateResult:
     """Update the map at ``map_in`` with the configured source (a new visit of the room, which
-    may have changed) and write it to ``out``."""
+    may have changed) and write it to ``out``; ``listeners`` as in :func:`run_mapping`."""
     out = Path(out)
     saved = load_map(map_in, keyframes=config.update.keep_old_keyframes)
     comps = components or build(config)
     loaded = saved.gaussians.detach()
-    setup = update_setup(config, comps, saved, map_in)
+    setup = replace(update_setup(config, comps, saved, map_in), listeners=listeners)
     loaded_ids = set(setup.state.objects.ids())
     rec = run_loop(config, out, comps, setup, progress)
     state, events = setup.state, rec.events or []
@@ -529,4 +578,5 @@ def update_setup(config: RunConfig, comps: Components, saved: SavedMap,
     mcfg = replace(config.mapping, depth_error_factor=ucfg.depth_error_factor,
                    final_views="keyframes")  # fmt: skip
     return RunSetup(state=state, mapping=mcfg, changes=changes, graph=graph, desc="updating",
-                    count_by_index=False, needs_frames=True, saved=saved)  # fmt: skip
+                    count_by_index=False, needs_frames=True, saved=saved,
+                    command="update")  # fmt: skip

@@ -67,6 +67,7 @@ def _registry() -> Registry:
     mod.gsg_register_embedders = hookimpl(lambda: [mk("label_text", "embedder")])
     mod.gsg_register_renderers = hookimpl(lambda: [mk("torch_reference", "renderer")])
     mod.gsg_register_llms = hookimpl(lambda: [mk("rules", "llm")])
+    mod.gsg_register_viewers = hookimpl(lambda: [mk("none", "viewer")])
     reg.register_module(mod, "fake", "fake-dist")
     return reg
 

@@ -47,11 +47,15 @@ def tree(root: Path) -> dict[str, object]:
 
 
 def small_map(path: Path, frames_seen: int = 1, n: int = 8) -> Path:
-    """A valid map of ``n`` Gaussians and no objects, written by store.save_map."""
+    """A valid map of ``n`` Gaussians and no objects, written by store.save_map with the default
+    run config (what ``--resume`` reads)."""
+    from gsg_core.config import config_to_dict, load_run_config
+
     gs = Gaussians(means=torch.rand(n, 3), log_radii=torch.full((n,), -3.0),
                    opacity_logits=torch.zeros(n), colors=torch.full((n, 3), 0.5),
                    features=torch.zeros(n, 3), object_ids=torch.zeros(n, dtype=torch.int32))  # fmt: skip
-    return store.save_map(path, gs, ObjectTable(), frames_seen=frames_seen)
+    return store.save_map(path, gs, ObjectTable(), frames_seen=frames_seen,
+                          config=config_to_dict(load_run_config()))  # fmt: skip
 
 
 @pytest.fixture
