@@ -68,6 +68,8 @@ HEAVY = (
     "pyrealsense2",
     "mcap",
     "mcap_ros2",
+    "rerun",
+    "rerun_bindings",
 )
 """Kernel and model libraries (top-level names) that only a plugin's factory may import."""
 
@@ -101,7 +103,6 @@ def test_registry_and_gsg_plugins_import_no_kernel_or_model_library():
     assert proc.returncode == 0, proc.stderr
     res = json.loads(proc.stdout.splitlines()[-1])
     assert res["rc"] == 0
-    assert {"renderer:cpu", "renderer:gsplat", "detector:yolo_world", "source:mcap"} <= set(
-        res["names"]
-    )
+    assert {"renderer:cpu", "renderer:gsplat", "detector:yolo_world", "source:mcap",
+            "viewer:rerun"} <= set(res["names"])  # fmt: skip
     assert res["after_load"] == [] and res["after_list"] == []
