@@ -43,7 +43,10 @@ from gsg_core.types import Camera
 
 @dataclass
 class CpuRendererConfig:
-    """Options of the numba CPU renderer (none change the result)."""
+    """Options of the numba CPU renderer. ``threads`` changes the order in which the backward pass
+    sums gradients, so runs with different thread counts differ in the last bits, which mapping
+    then amplifies (e.g. 29.00 vs 28.80 dB after 3 frames at 64x48); set it to compare runs
+    across machines."""
 
     tile_size: int = 16
     """Side of the square pixel tiles (work unit of the threads)."""
