@@ -186,11 +186,83 @@ def project_points(
     return torch.stack([fx * pts_cam[..., 0] / z + cx, fy * pts_cam[..., 1] / z + cy], -1)
 
 
-def ate_rmse(est: np.ndarray, gt: np.ndarray) -> float:
-    """Absolute trajectory error (RMSE of camera positions, metres) of [N,4,4] poses, no alignment
-    (the map's frame is the ground truth's frame in gsg's benchmarks)."""
-    est, gt = np.asarray(est), np.asarray(gt)
-    if est.shape != gt.shape or est.ndim != 3:
-        raise ShapeError(f"ate_rmse: shapes differ or are not [N,4,4]: {est.shape} vs {gt.shape}")
-    d = est[:, :3, 3] - gt[:, :3, 3]
-    return float(np.sqrt((d * d).sum(-1).mean())) if len(d) else float("nan")
+def _check_pose_pair(name: str, est: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    est, gt = np.asarray(est, dtype=np.float64), np.asarray(gt, dtype=np.float64)
+    if est.shape != gt.shape or est.ndim != 3 or est.shape[1:] != (4, 4):
+        raise ShapeError(f"{name}: shapes differ or are not [N,4,4]: {est.shape} vs {gt.shape}")
+    return est, gt
+
+
+def ate_errors(est: np.ndarray, gt: np.ndarray, *, align: bool = False) -> np.ndarray:
+    """[N] camera position errors (metres) of [N,4,4] poses against the true [N,4,4] poses.
+
+    align: first move ``est`` by the rigid transform that best fits its positions onto the true
+    ones (:func:`umeyama_se3_np`, no scale), as ``evo_ape -a`` does; else compare as they are."""
+    est, gt = _check_pose_pair("ate_errors", est, gt)
+    p = est[:, :3, 3]
+    if align:
+        R, t = umeyama_se3_np(p, gt[:, :3, 3])
+        p = p @ R.T + t
+    return np.linalg.norm(p - gt[:, :3, 3], axis=-1)
+
+
+def ate_rmse(est: np.ndarray, gt: np.ndarray, *, align: bool = False) -> float:
+    """Absolute trajectory error (RMSE of camera positions, metres) of [N,4,4] poses; without
+    ``align`` the map's frame is taken as the ground truth's (gsg's benchmarks), with it as in
+    :func:`ate_errors`. NaN for no poses."""
+    e = ate_errors(est, gt, align=align and len(np.asarray(est)) > 0)
+    return float(np.sqrt((e * e).mean())) if len(e) else float("nan")
+
+
+def umeyama_se3_np(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation R [3,3] and translation t [3] minimising sum_i |dst_i - (R src_i + t)|^2 for
+    [N,3] point sets (Umeyama 1991 without scale; float64).
+
+    ShapeError when the shapes differ or the points are degenerate (covariance rank below 2, e.g.
+    fewer than 3 points or all on one line: the rotation about that line is then undetermined)."""
+    src, dst = np.asarray(src, dtype=np.float64), np.asarray(dst, dtype=np.float64)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3:
+        raise ShapeError(f"umeyama_se3_np: expected two [N,3] arrays, got {src.shape}, {dst.shape}")
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    cov = (dst - mu_d).T @ (src - mu_s) / len(src)  # [3,3]
+    U, d, Vt = np.linalg.svd(cov)
+    if np.count_nonzero(d > np.finfo(np.float64).eps) < 2:
+        raise ShapeError(f"umeyama_se3_np: {len(src)} points are degenerate (all on one line or "
+                         "fewer than 3): the alignment is undetermined")  # fmt: skip
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1.0  # a rotation, not a reflection
+    R = U @ S @ Vt
+    return R, mu_d - R @ mu_s
+
+
+def rotation_angle_np(R: np.ndarray) -> float:
+    """Angle (radians, in [0, pi]) of a [3,3] rotation, accurate also near 0 and pi
+    (atan2 of the sine and cosine parts rather than arccos of the trace)."""
+    R = np.asarray(R, dtype=np.float64)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # 2 sin(theta) axis
+    return float(np.arctan2(np.linalg.norm(w) / 2, (np.trace(R) - 1) / 2))
+
+
+def relative_pose_errors(
+    est: np.ndarray, gt: np.ndarray, delta: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Relative pose error of [N,4,4] poses against the true [N,4,4] poses over the pairs
+    (0, delta), (delta, 2 delta), ...: with Q the true and P the estimated poses,
+    E = (Q_i^-1 Q_j)^-1 (P_i^-1 P_j), the ``evo_rpe --delta D --delta_unit f`` error.
+
+    Returns translation errors |t(E)| [M] (metres) and rotation errors angle(R(E)) [M]
+    (radians), M = ceil(N / delta) - 1 pairs. Independent of any rigid transform of either
+    trajectory, so no alignment is needed."""
+    est, gt = _check_pose_pair("relative_pose_errors", est, gt)
+    if delta < 1:
+        raise ShapeError(f"relative_pose_errors: delta must be >= 1, got {delta}")
+    ids = np.arange(0, len(est), delta)
+    trans, rot = [], []
+    for i, j in zip(ids[:-1], ids[1:], strict=True):
+        q = invert_pose_np(gt[i]) @ gt[j]
+        p = invert_pose_np(est[i]) @ est[j]
+        E = invert_pose_np(q) @ p
+        trans.append(float(np.linalg.norm(E[:3, 3])))
+        rot.append(rotation_angle_np(E[:3, :3]))
+    return np.array(trans), np.array(rot)

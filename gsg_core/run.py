@@ -51,7 +51,15 @@ from gsg_core.graph import scene_graph as sg
 from gsg_core.graph.classify import classify_objects
 from gsg_core.interfaces import source_length
 from gsg_core.io.prefetch import prefetch
-from gsg_core.io.store import SavedMap, load_map, read_manifest, save_map
+from gsg_core.io.store import (
+    MappedView,
+    SavedMap,
+    extend_trajectory,
+    load_map,
+    read_manifest,
+    save_map,
+    trajectory_files,
+)
 from gsg_core.mapping.mapper import Mapper, MappingConfig, MapState, is_held_out
 from gsg_core.mapping.tracking import Tracker, frame_tensors
 from gsg_core.pipeline import Components, build
@@ -127,6 +135,9 @@ class LoopRecord:
     """[4,4] pose each mapped frame was mapped with."""
     source_poses: list[np.ndarray] = field(default_factory=list)
     true_poses: list[np.ndarray] = field(default_factory=list)
+    views: list[MappedView] = field(default_factory=list)
+    """Source index, timestamp, camera and true pose of each mapped frame, as ``poses`` (the
+    map's trajectory.txt and views.json)."""
     refine_seconds: float = 0.0
     events: list[ChangeEvent] | None = None
     """The run's change events (None when change detection is off)."""
@@ -261,6 +272,7 @@ def _record_frame(rec: LoopRecord, frame: Frame, pose: np.ndarray, n_gaussians: 
     rec.seconds.append(seconds)
     rec.counts.append(n_gaussians)
     rec.poses.append(pose)
+    rec.views.append(MappedView.of(frame))
     if frame.pose is not None:
         rec.source_poses.append(frame.pose)
     if frame.gt_pose is not None:
@@ -304,9 +316,13 @@ def scene_graph(state: MapState, loaded: nx.DiGraph | None, comps: Components,
 def _save(out: Path, config: RunConfig, setup: RunSetup, rec: LoopRecord,
           graph: dict | None) -> None:  # fmt: skip
     """Save the state (a checkpoint when ``graph`` is None and the run is not finished); the
-    events go into the same atomic swap."""
+    events and the trajectory (the loaded map's rows, then this run's) go into the same atomic
+    swap."""
     state = setup.state
-    extra = None if rec.events is None or graph is None else changes_files(rec.events)
+    extra = {} if rec.events is None or graph is None else changes_files(rec.events)
+    extra.update(trajectory_files(extend_trajectory(
+        setup.saved.trajectory if setup.saved is not None else None, rec.views, rec.poses,
+        new_visit=not setup.count_by_index)))  # fmt: skip
     save_map(out, state.gaussians, state.objects, frames_seen=state.frames_seen, graph=graph,
              config=config_to_dict(config), keyframes=state.keyframes,
              stats=_stats(setup, rec), extra_files=extra)  # fmt: skip
@@ -410,7 +426,10 @@ def mapping_setup(config: RunConfig, comps: Components, resume: str | Path | Non
                  state.frames_seen, len(state.gaussians), len(state.objects))  # fmt: skip
     changes = None
     if config.update.detect_changes:
-        changes = ChangeSession(config.update, comps.renderer, config.graph, born="over_map")
+        changes = ChangeSession(config.update, comps.renderer, config.graph, born="over_map",
+                                merge_fragments=True)  # fmt: skip
+        # a room seen again: new objects stand in front of mapped surface (as in an update)
+        mcfg = replace(mcfg, depth_error_factor=config.update.depth_error_factor)
     return RunSetup(
         state=state, mapping=mcfg, changes=changes, graph=None, desc="mapping",
         skip_before=state.frames_seen,

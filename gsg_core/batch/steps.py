@@ -152,6 +152,7 @@ def _truth(ctx: StepContext, what: str) -> Any:
 
 def step_eval_recon(ctx: StepContext) -> StepResult:
     from gsg_core.evaluation.recon import evaluate_recon
+    from gsg_core.io.map_render import mapped_poses
     from gsg_core.io.store import load_map
     from gsg_core.pipeline import build_one
 
@@ -160,6 +161,7 @@ def step_eval_recon(ctx: StepContext) -> StepResult:
         build_one(ctx.map_config, "renderer"), saved.gaussians,
         build_one(ctx.map_config, "source"), frames_seen=ctx.frames,
         holdout_every=ctx.holdout_every, train_every=ctx.eval.recon_train_every,
+        mapped_poses=mapped_poses(saved),
     )  # fmt: skip
     m = {}
     for split, prefix in (("train", ""), ("held_out", "held_out_")):

@@ -7,10 +7,12 @@ import argparse
 from gsg_core.cli.common import add_config_args, add_json_arg, emit_json
 
 HELP = "reconstruction quality (PSNR, SSIM, depth L1) on training and held-out views"
-DESCRIPTION = """Render the map from the true pose of every frame it has seen and compare with the
-frames. Held-out views are the frames left out of mapping (mapping.holdout_every). The source is
-the map's own (from its manifest) unless --source DIR (a Replica-layout folder) or -c/--set say
-otherwise.
+DESCRIPTION = """Render the map from the pose of every frame it has seen and compare with the
+frames: the true pose where the source has one, else the pose the map mapped the frame with (its
+trajectory), else the source's; frames with none (held out from a stream without poses) are listed
+as no_pose. Held-out views are the frames left out of mapping (mapping.holdout_every). The images
+come from the source: the map's own (from its manifest) unless --source DIR (a Replica-layout
+folder) or -c/--set say otherwise; a source that is gone is an error naming it.
 
 Examples:
   gsg eval recon out/map --json
@@ -30,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from gsg_core.evaluation.recon import evaluate_recon
-    from gsg_core.io.map_render import map_config
+    from gsg_core.io.map_render import map_config, mapped_poses, open_source
     from gsg_core.io.store import load_map
     from gsg_core.pipeline import build_one
 
@@ -39,16 +41,20 @@ def run(args: argparse.Namespace) -> int:
         overrides = ["source.type=replica", f"source.path={args.source}", *overrides]
     saved = load_map(args.map)
     config = map_config(args.map, args.config, overrides)
+    renderer = build_one(config, "renderer")
+    source = open_source(config, "gsg eval recon (it compares the map with the source's images)")
     res = evaluate_recon(
-        build_one(config, "renderer"), saved.gaussians, build_one(config, "source"),
-        frames_seen=saved.manifest.frames_seen, holdout_every=config.mapping.holdout_every,
-        train_every=args.train_every,
+        renderer, saved.gaussians, source, frames_seen=saved.manifest.frames_seen,
+        holdout_every=config.mapping.holdout_every, train_every=args.train_every,
+        mapped_poses=mapped_poses(saved),
     )  # fmt: skip
     if args.json:
         emit_json({"map": str(args.map), **res})
         return 0
     for name in ("train", "held_out"):
         r = res[name]
+        if r["no_pose"]:
+            print(f"{name}: {len(r['no_pose'])} frames without a pose skipped")
         if r["n_views"] == 0:
             print(f"{name}: no views")
             continue

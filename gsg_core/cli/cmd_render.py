@@ -9,7 +9,10 @@ from gsg_core.errors import ConfigError
 
 HELP = "render a map view to PNG (colour, depth or objects), or 'render graph MAP' for the plan"
 DESCRIPTION = """Render a saved map as seen from frame K of its source (or from a camera-to-world
-pose in a text file: 16 numbers, row-major) into a PNG, for people to look at.
+pose in a text file: 16 numbers, row-major) into a PNG, for people to look at. A frame the map
+mapped needs only the map: its camera and pose (the true pose where the source had one, else the
+pose it was mapped with) are in the map's trajectory; --pose uses the map's camera. The source is
+opened only for frames the map did not map (held out) and maps without a trajectory.
 `gsg render graph MAP --out g.png` draws the scene graph as a top-down plan instead.
 
 Examples:
@@ -25,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("graph_map", nargs="?", help=argparse.SUPPRESS)
     which = p.add_mutually_exclusive_group()
     which.add_argument("--frame", type=int, metavar="K", help="the pose and camera of frame K "
-                       "of the map's source")  # fmt: skip
+                       "of the map's source, as the map holds them")  # fmt: skip
     which.add_argument("--pose", metavar="FILE", help="camera-to-world pose file (4x4 or 3x4)")
     p.add_argument("--mode", choices=("color", "depth", "objects"), default="color")
     p.add_argument("--out", required=True, metavar="x.png", help="PNG to write")
@@ -51,8 +54,10 @@ def run(args: argparse.Namespace) -> int:
     if args.frame is None and args.pose is None:
         raise ConfigError("give --frame K or --pose FILE")
     from gsg_core.io.map_render import (
-        frame_at,
+        frame_view,
+        map_camera,
         map_config,
+        open_source,
         read_pose_file,
         render_picture,
         write_png,
@@ -63,14 +68,11 @@ def run(args: argparse.Namespace) -> int:
     saved = load_map(args.map)
     config = map_config(args.map, args.config, args.overrides)
     renderer = build_one(config, "renderer")
-    source = build_one(config, "source")
     if args.frame is not None:
-        frame = frame_at(source, args.frame)
-        pose, camera = (frame.gt_pose if frame.gt_pose is not None else frame.pose), frame.camera
-        if pose is None:
-            raise ConfigError(f"frame {args.frame} of the source has no pose; use --pose FILE")
+        pose, camera, kind = frame_view(saved, config, args.frame)
     else:
-        pose, camera = read_pose_file(args.pose), source.camera
+        pose, kind = read_pose_file(args.pose), "file"
+        camera = map_camera(saved) or open_source(config, "gsg render --pose (the map holds no camera)").camera
     write_png(args.out, render_picture(renderer, saved.gaussians, camera, pose, args.mode))
-    print(f"wrote {args.out} ({args.mode}, {camera.width}x{camera.height})")
+    print(f"wrote {args.out} ({args.mode}, {camera.width}x{camera.height}, {kind} pose)")
     return 0

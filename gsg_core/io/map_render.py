@@ -1,4 +1,9 @@
-"""Rendering a saved map for people and for evaluation: pictures of a view, frame lookup."""
+"""Rendering a saved map for people and for evaluation: pictures of a view, frame lookup.
+
+A view of a mapped frame needs only the map: its trajectory (trajectory.txt, views.json,
+trajectory_gt.txt) holds each mapped frame's camera, the pose it was mapped with and its true
+pose where the source had one. The source is opened only for frames the map did not map (held
+out) or maps saved without a trajectory."""
 
 from __future__ import annotations
 
@@ -43,6 +48,69 @@ def map_config(map_dir: str | Path, config_path: str | Path | None, overrides: l
         data["renderer"] = {"type": "auto"}
     return load_run_config(None, overrides, reg, base=data,
                            base_origin=f"{map_dir}/manifest.json")  # fmt: skip
+
+
+def open_source(config: Any, what: str) -> Any:
+    """The configured source, or a SourceError saying that ``what`` (the command) needs it and
+    naming the source (type and path) that cannot be opened, e.g. a recording deleted after
+    mapping."""
+    from gsg_core.pipeline import build_one
+
+    try:
+        return build_one(config, "source")
+    except (SourceError, OSError) as exc:
+        where = f"source.type={config.source.type}"
+        path = getattr(config.source.options, "path", None)
+        if path is not None:
+            where += f", source.path={path}"
+        raise SourceError(f"{what} needs the map's source ({where}), which cannot be opened: "
+                          f"{exc}; give it with --set source.path=PATH or -c FILE") from None  # fmt: skip
+
+
+def mapped_poses(saved: Any) -> dict[int, np.ndarray]:
+    """Source frame index -> [4,4] pose the map mapped that frame with, for the frames of the
+    map's last visit (those of the source in its manifest); empty without a trajectory."""
+    traj = saved.trajectory
+    if traj is None:
+        return {}
+    rows = traj.rows(traj.last_visit)
+    return {int(traj.frames[r]): traj.poses[r] for r in rows}
+
+
+def map_camera(saved: Any) -> Camera | None:
+    """The camera of the map's last mapped frame (None without a trajectory)."""
+    traj = saved.trajectory
+    return traj.camera(len(traj) - 1) if traj is not None and len(traj) else None
+
+
+def map_view(saved: Any, index: int) -> tuple[np.ndarray, Camera, str] | None:
+    """Pose, camera and pose kind (``true`` or ``mapped``) of frame ``index`` of the map's last
+    visit as the map holds them: the true pose where it stores one, else the pose the frame was
+    mapped with; None when the map did not map that frame."""
+    traj = saved.trajectory
+    row = None if traj is None else traj.row_of_frame(index)
+    if row is None:
+        return None
+    if traj.has_true[row]:
+        return traj.true_poses[row], traj.camera(row), "true"
+    return traj.poses[row], traj.camera(row), "mapped"
+
+
+def frame_view(saved: Any, config: Any, index: int) -> tuple[np.ndarray, Camera, str]:
+    """Pose, camera and pose kind of frame ``index``: from the map (:func:`map_view`), else from
+    frame ``index`` of the source (its true pose, else its own; kind ``true`` or ``source``).
+    ConfigError when neither has a pose."""
+    view = map_view(saved, index)
+    if view is not None:
+        return view
+    source = open_source(config, f"gsg render --frame {index} (a frame the map did not map)")
+    frame = frame_at(source, index)
+    if frame.gt_pose is not None:
+        return frame.gt_pose, frame.camera, "true"
+    if frame.pose is None:
+        raise ConfigError(f"frame {index}: the map did not map it and the source has no pose "
+                          "for it; use --pose FILE")  # fmt: skip
+    return frame.pose, frame.camera, "source"
 
 
 def frames_at(source: Any, indices: set[int] | None = None) -> Iterator[Frame]:

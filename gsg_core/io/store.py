@@ -8,6 +8,9 @@
     MAP/config.yaml           the resolved run config (the manifest holds the same data)
     MAP/keyframes.npz         optional: the mapper's keyframes, so that ``gsg run --resume`` picks
                               up where it stopped (not needed to use the map)
+    MAP/trajectory.txt        the pose each mapped frame was mapped with (TUM format), with
+    MAP/views.json            the camera, source frame and visit of each of its lines, and
+    MAP/trajectory_gt.txt     the true poses of the lines that have one (TUM format)
 
 A save builds the whole directory beside MAP and swaps it in (gsg_core.io.atomic.atomic_replace_dir),
 so a crash or SIGKILL at any moment leaves the previous complete map (or the new one) in place. It
@@ -30,7 +33,7 @@ import numpy as np
 import yaml
 
 from gsg_core import __version__
-from gsg_core.errors import MapFormatError, ShapeError
+from gsg_core.errors import GsgError, MapFormatError, ShapeError
 from gsg_core.gaussians import Gaussians, MapObject, ObjectTable, object_extents
 from gsg_core.io.atomic import (
     INVENTORY,
@@ -42,6 +45,7 @@ from gsg_core.io.atomic import (
 )
 from gsg_core.io.ply import read_ply, write_ply
 from gsg_core.mapping.keyframes import Keyframe, keyframes_to_arrays, read_keyframes
+from gsg_core.types import Camera, Frame
 
 FORMAT_NAME = "gsg-map"
 FORMAT_VERSION = 1
@@ -53,8 +57,13 @@ FEATURES = "object_features.npy"
 GRAPH = "scene_graph.json"
 KEYFRAMES = "keyframes.npz"
 CONFIG = "config.yaml"
+TRAJECTORY = "trajectory.txt"
+TRAJECTORY_GT = "trajectory_gt.txt"
+VIEWS = "views.json"
+TRAJECTORY_FILES = (TRAJECTORY, VIEWS, TRAJECTORY_GT)
 REQUIRED_FILES = (MANIFEST, GAUSSIANS, OBJECTS, FEATURES, GRAPH)
-UNLISTED_MAP_FILES = frozenset({*REQUIRED_FILES, KEYFRAMES, CONFIG, "changes.jsonl"})
+UNLISTED_MAP_FILES = frozenset({*REQUIRED_FILES, KEYFRAMES, CONFIG, "changes.jsonl",
+                                *TRAJECTORY_FILES})  # fmt: skip
 """The files a map folder without an inventory (gsg_core.io.atomic.INVENTORY) may hold and still
 be recognised as a gsg map by its manifest alone."""
 
@@ -107,6 +116,8 @@ class SavedMap:
     keyframes: list[Keyframe] = field(default_factory=list)
     """Only filled by ``load_map(..., keyframes=True)``."""
     path: Path | None = None
+    trajectory: MapTrajectory | None = None
+    """The poses the map's frames were mapped with (trajectory.txt), None for a map without."""
 
 
 def _finite_list(a: np.ndarray) -> list[float] | None:
@@ -355,5 +366,253 @@ def load_map(path: str | Path, *, keyframes: bool = False) -> SavedMap:
     kfs: list[Keyframe] = []
     if keyframes and (path / KEYFRAMES).is_file():
         kfs = read_keyframes(path / KEYFRAMES)
-    return SavedMap(gaussians, objects, graph, manifest, kfs, path)
+    return SavedMap(gaussians, objects, graph, manifest, kfs, path, read_trajectory(path))
 
+
+
+# ---------------------------------------------------------------------------------------------
+# the trajectory: trajectory.txt, views.json, trajectory_gt.txt
+
+
+@dataclass
+class MappedView:
+    """What a map keeps of a frame it mapped, besides the pose it mapped it with."""
+
+    frame: int
+    """Index of the frame in its source."""
+    timestamp: float
+    """The source's timestamp of the frame, seconds."""
+    camera: Camera
+    true_pose: np.ndarray | None = None
+    """[4,4] true camera-to-world pose, where the source has one."""
+
+    @classmethod
+    def of(cls, frame: Frame) -> MappedView:
+        return cls(int(frame.index), float(frame.timestamp), frame.camera, frame.gt_pose)
+
+
+@dataclass
+class MapTrajectory:
+    """The poses a map's frames were mapped with, one row per mapped frame in mapping order.
+
+    A *visit* is one recording: ``gsg run`` and its resumes add rows to the last visit, each
+    ``gsg update`` starts a new one (its frames are numbered from 0 again in its own source)."""
+
+    timestamps: np.ndarray
+    """[N] float64 source timestamps, seconds."""
+    poses: np.ndarray
+    """[N,4,4] float64 camera-to-world poses the frames were mapped with (tracked, or the
+    source's)."""
+    frames: np.ndarray
+    """[N] int64 index of each frame in its visit's source."""
+    visits: np.ndarray
+    """[N] int64 visit of each row, 0 for the first, non-decreasing."""
+    camera_ids: np.ndarray
+    """[N] int64 row of ``cameras`` each frame was taken with."""
+    cameras: list[Camera]
+    """The distinct cameras of the rows."""
+    true_poses: np.ndarray
+    """[N,4,4] float64 true poses, NaN in the rows whose source had none."""
+
+    def __len__(self) -> int:
+        return len(self.timestamps)
+
+    @property
+    def has_true(self) -> np.ndarray:
+        """[N] bool: the rows with a true pose."""
+        return ~np.isnan(self.true_poses[:, 0, 0])
+
+    @property
+    def last_visit(self) -> int:
+        """The visit of the last row (-1 when there are none)."""
+        return int(self.visits[-1]) if len(self) else -1
+
+    def camera(self, row: int) -> Camera:
+        return self.cameras[int(self.camera_ids[row])]
+
+    def rows(self, visit: int | None = None) -> np.ndarray:
+        """Row numbers of ``visit`` (all rows when None)."""
+        return np.arange(len(self)) if visit is None else np.flatnonzero(self.visits == visit)
+
+    def row_of_frame(self, frame: int, visit: int | None = None) -> int | None:
+        """The row of source frame ``frame`` in ``visit`` (default: the last visit), or None."""
+        v = self.last_visit if visit is None else visit
+        hit = np.flatnonzero((self.visits == v) & (self.frames == frame))
+        return int(hit[-1]) if len(hit) else None
+
+
+def extend_trajectory(base: MapTrajectory | None, views: list[MappedView],
+                      poses: list[np.ndarray], *, new_visit: bool) -> MapTrajectory | None:  # fmt: skip
+    """``base`` (the trajectory of the map a run started from, or None) followed by the run's own
+    mapped frames: ``views[i]`` was mapped with ``poses[i]``. ``new_visit``: they are a new
+    recording (``gsg update``), else they continue the last visit (``gsg run``, ``--resume``).
+    None when there is nothing to store."""
+    if len(views) != len(poses):
+        raise ShapeError(f"extend_trajectory: {len(views)} views but {len(poses)} poses")
+    if base is None and not views:
+        return None
+    if base is None:
+        z = np.zeros((0, 4, 4))
+        base = MapTrajectory(np.zeros(0), z, np.zeros(0, np.int64), np.zeros(0, np.int64),
+                             np.zeros(0, np.int64), [], z)  # fmt: skip
+    if not views:
+        return base
+    visit = base.last_visit + 1 if new_visit else max(base.last_visit, 0)
+    cameras = list(base.cameras)
+    ids = []
+    for v in views:
+        if v.camera not in cameras:
+            cameras.append(v.camera)
+        ids.append(cameras.index(v.camera))
+    nan = np.full((4, 4), np.nan)
+    true = [nan if v.true_pose is None else np.asarray(v.true_pose, np.float64) for v in views]
+    return MapTrajectory(
+        timestamps=np.concatenate([base.timestamps, [v.timestamp for v in views]]),
+        poses=np.concatenate([base.poses, np.asarray(poses, np.float64).reshape(-1, 4, 4)]),
+        frames=np.concatenate([base.frames, [v.frame for v in views]]).astype(np.int64),
+        visits=np.concatenate([base.visits, np.full(len(views), visit)]).astype(np.int64),
+        camera_ids=np.concatenate([base.camera_ids, ids]).astype(np.int64), cameras=cameras,
+        true_poses=np.concatenate([base.true_poses, np.stack(true)]),
+    )  # fmt: skip
+
+
+TUM_HEADER = "# timestamp tx ty tz qx qy qz qw"
+
+
+def tum_text(timestamps: np.ndarray, poses: np.ndarray) -> str:
+    """TUM trajectory text: a header comment, then ``timestamp tx ty tz qx qy qz qw`` per pose
+    (camera-to-world; one space between fields, as evo and the TUM tools read it)."""
+    from gsg_core.geometry import rotmat_to_quat_np
+
+    lines = [TUM_HEADER]
+    for t, T in zip(timestamps, poses, strict=True):
+        w, x, y, z = rotmat_to_quat_np(T[:3, :3])
+        vals = " ".join(f"{v:.9f}" for v in (*T[:3, 3], x, y, z, w))
+        lines.append(f"{float(t)!r} {vals}")
+    return "\n".join(lines) + "\n"
+
+
+def read_tum_file(path: str | Path, error: type[Exception] = MapFormatError
+                  ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """[N] timestamps and [N,4,4] camera-to-world poses of a TUM trajectory file (``timestamp tx
+    ty tz qx qy qz qw`` per line; ``#`` comments and blank lines skipped). Any problem raises
+    ``error`` naming the file and line."""
+    from gsg_core.io.frames import pose_from_tum
+
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: cannot read a TUM trajectory: {exc}") from None
+    stamps, poses = [], []
+    for k, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.split()
+        where = f"{path} line {k}"
+        if len(parts) != 8:
+            raise error(f"{where}: expected 8 numbers (timestamp tx ty tz qx qy qz qw), "
+                        f"got {len(parts)}")  # fmt: skip
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise error(f"{where}: not a number in {s!r}") from None
+        if not math.isfinite(vals[0]):
+            raise error(f"{where}: the timestamp is not finite")
+        try:
+            poses.append(pose_from_tum(vals[1:], where))
+        except GsgError as exc:
+            raise error(str(exc)) from None
+        stamps.append(vals[0])
+    return np.array(stamps, dtype=np.float64), np.array(poses, dtype=np.float64).reshape(-1, 4, 4)
+
+
+def trajectory_files(traj: MapTrajectory | None) -> dict[str, str]:
+    """``{name: text}`` of trajectory.txt, views.json and (when some rows have a true pose)
+    trajectory_gt.txt, for ``save_map(extra_files=...)``; empty for None."""
+    if traj is None:
+        return {}
+    cams = [{"fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy, "width": c.width,
+             "height": c.height} for c in traj.cameras]  # fmt: skip
+    has = traj.has_true
+    views = {"cameras": cams, "frame": traj.frames.tolist(), "visit": traj.visits.tolist(),
+             "camera": traj.camera_ids.tolist(), "true_pose": has.tolist()}  # fmt: skip
+    body = ",\n".join(f" {json.dumps(k)}: {json.dumps(v)}" for k, v in views.items())
+    out = {TRAJECTORY: tum_text(traj.timestamps, traj.poses), VIEWS: "{\n" + body + "\n}\n"}
+    if has.any():
+        out[TRAJECTORY_GT] = tum_text(traj.timestamps[has], traj.true_poses[has])
+    return out
+
+
+def _int_list(p: Path, views: dict, key: str, n: int, low: int = 0) -> np.ndarray:
+    v = views.get(key)
+    if (not isinstance(v, list) or len(v) != n
+            or not all(isinstance(x, int) and not isinstance(x, bool) and x >= low for x in v)):  # fmt: skip
+        raise MapFormatError(f"{p}: '{key}' must be a list of {n} integers >= {low} (one per line "
+                             f"of {TRAJECTORY})")  # fmt: skip
+    return np.array(v, dtype=np.int64).reshape(n)
+
+
+def _read_views(p: Path, n: int) -> tuple[dict, list[Camera]]:
+    views = _read_json(p)
+    if not isinstance(views, dict):
+        raise MapFormatError(f"{p}: expected a JSON object, got {type(views).__name__}")
+    cams_raw = views.get("cameras")
+    if not isinstance(cams_raw, list):
+        raise MapFormatError(f"{p}: 'cameras' must be a list of cameras")
+    cameras = []
+    for i, c in enumerate(cams_raw):
+        keys = ("fx", "fy", "cx", "cy", "width", "height")
+        if not isinstance(c, dict) or any(k not in c for k in keys):
+            raise MapFormatError(f"{p}: camera #{i} must have {', '.join(keys)}")
+        if not all(isinstance(c[k], int) and not isinstance(c[k], bool) for k in keys[4:]) or not \
+                all(isinstance(c[k], (int, float)) and not isinstance(c[k], bool) for k in keys[:4]):
+            raise MapFormatError(f"{p}: camera #{i}: fx fy cx cy must be numbers and width height "
+                                 "integers")  # fmt: skip
+        try:
+            cameras.append(Camera(*(float(c[k]) for k in keys[:4]), c["width"], c["height"]))
+        except ShapeError as exc:
+            raise MapFormatError(f"{p}: camera #{i}: {exc}") from None
+    flags = views.get("true_pose")
+    if not isinstance(flags, list) or len(flags) != n or not all(isinstance(f, bool) for f in flags):
+        raise MapFormatError(f"{p}: 'true_pose' must be a list of {n} booleans (one per line of "
+                             f"{TRAJECTORY})")  # fmt: skip
+    return views, cameras
+
+
+def read_trajectory(path: str | Path) -> MapTrajectory | None:
+    """The trajectory stored in map ``path`` (trajectory.txt, views.json, trajectory_gt.txt), or
+    None for a map without trajectory.txt. Files that do not fit together are a MapFormatError
+    naming the file."""
+    path = Path(path)
+    tp, vp, gp = (path / n for n in TRAJECTORY_FILES)
+    if not tp.is_file():
+        if vp.is_file():
+            raise MapFormatError(f"{path}: {VIEWS} is there but {TRAJECTORY} is missing")
+        return None
+    stamps, poses = read_tum_file(tp)
+    n = len(stamps)
+    if not vp.is_file():
+        raise MapFormatError(f"{path}: {VIEWS} is missing (it says which camera and source frame "
+                             f"each line of {TRAJECTORY} belongs to)")  # fmt: skip
+    views, cameras = _read_views(vp, n)
+    frames = _int_list(vp, views, "frame", n)
+    visits = _int_list(vp, views, "visit", n)
+    cam_ids = _int_list(vp, views, "camera", n)
+    if n and (np.any(np.diff(visits) < 0) or cam_ids.max() >= len(cameras)):
+        raise MapFormatError(f"{vp}: 'visit' must not decrease and 'camera' must index "
+                             f"'cameras' ({len(cameras)} of them)")  # fmt: skip
+    has = np.array(views["true_pose"], dtype=bool).reshape(n)
+    true = np.full((n, 4, 4), np.nan)
+    if has.any():
+        if not gp.is_file():
+            raise MapFormatError(f"{path}: {TRAJECTORY_GT} is missing, but {VIEWS} says "
+                                 f"{int(has.sum())} lines have a true pose")  # fmt: skip
+        gt_stamps, gt_poses = read_tum_file(gp)
+        if len(gt_stamps) != int(has.sum()) or np.any(np.abs(gt_stamps - stamps[has]) > 1e-6):
+            raise MapFormatError(f"{gp}: {len(gt_stamps)} poses, but {VIEWS} marks "
+                                 f"{int(has.sum())} lines of {TRAJECTORY} as having a true pose "
+                                 "(the timestamps must be those lines')")  # fmt: skip
+        true[has] = gt_poses
+    return MapTrajectory(stamps, poses, frames, visits, cam_ids, cameras, true)
