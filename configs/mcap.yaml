@@ -6,6 +6,9 @@ source:
   color_topic: ""          # empty: detected (the one Image/CompressedImage topic without "depth")
   depth_topic: ""          # empty: detected (the image topic with "depth", preferring "aligned")
   camera_info_topic: ""    # empty: the CameraInfo topic nearest the colour topic
+  depth_camera_info_topic: ""  # empty: the CameraInfo beside the depth topic, if any
+  depth_aligned: null      # null: decided from the topics; true: depth is in the colour camera
+  color_from_depth: null   # 16 numbers, T_color_depth, where neither /tf nor the file gives it
   pose_topic: ""           # Odometry or PoseStamped; empty: the only one, or none
   world_frame: ""          # set both to take poses from the TF chain instead
   camera_frame: ""

@@ -1,5 +1,5 @@
 # A live Intel RealSense camera (D4xx). Needs pyrealsense2 (pip install 'gsg[realsense]') and,
-# on Linux, libusb (apt-get install libusb-1.0-0).
+# on Linux, libusb (the system's, or the libusb-package wheel that extra installs).
 # gsg record --out lab.mcap -c configs/realsense.yaml --frames 300
 source:
   type: realsense
@@ -14,3 +14,4 @@ source:
 # source:
 #   type: realsense_bag
 #   path: lab.bag     # .bag, or .db3 from librealsense >= 2.57
+#   max_dt: null      # colour/depth pairing tolerance, s; null: one frame period

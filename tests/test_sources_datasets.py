@@ -300,3 +300,30 @@ def test_tum_undistort_option_uses_the_preset_coefficients(tmp_path: Path) -> No
     assert moved.mean() > 0.1  # the outer pixels move by one or more pixels
     # nearest-neighbour remap: every undistorted depth value is one of the raw values
     assert np.isin(und.depth[und.depth > 0], plain.depth).all()
+
+
+def test_sevenscenes_comma_separated_poses(redkitchen: Path, tmp_path: Path) -> None:
+    """Pose files written as 'a,b,c,d' lines (a real pose file rewritten) read like the
+    whitespace-separated originals."""
+    seq = tmp_path / "seq-01"
+    seq.mkdir()
+    (seq / "camera-intrinsics.txt").symlink_to(redkitchen / "camera-intrinsics.txt")
+    for n in (150, 151, 152):
+        for kind in ("color", "depth"):
+            (seq / f"frame-{n:06d}.{kind}.png").symlink_to(redkitchen / f"frame-{n:06d}.{kind}.png")
+        rows = (redkitchen / f"frame-{n:06d}.pose.txt").read_text().split("\n")
+        text = "\n".join(",".join(r.split()) for r in rows)
+        if n == 151:
+            text = text.replace(",", ", ")  # comma and space
+        (seq / f"frame-{n:06d}.pose.txt").write_text(text)
+    assert "," in (seq / "frame-000150.pose.txt").read_text()
+    src = SevenScenesSource(SevenScenesConfig(path=seq))
+    orig = SevenScenesSource(SevenScenesConfig(path=redkitchen, end=3))
+    assert [i.number for i in src.items] == [i.number for i in orig.items] == [150, 151, 152]
+    for item, ref in zip(src.items, orig.items, strict=True):
+        np.testing.assert_array_equal(item.pose, ref.pose)  # the same numbers, the same pose
+        on_disk = np.loadtxt(redkitchen / f"frame-{item.number:06d}.pose.txt")
+        assert np.abs(item.pose - on_disk).max() < 1e-3  # re-orthonormalised only
+    (seq / "frame-000152.pose.txt").write_text("1,2,,3\n")
+    with pytest.raises(SourceError, match=r"frame 152.*expected 16 numbers.*got 3"):
+        SevenScenesSource(SevenScenesConfig(path=seq))

@@ -58,6 +58,19 @@ def _pose_dict(T: np.ndarray) -> dict:
     }
 
 
+def _tf(parent: str, child: str, T: np.ndarray, t: float) -> dict:
+    """A geometry_msgs/msg/TransformStamped of child in parent at time t."""
+    w, x, y, z = rotmat_to_quat_np(T[:3, :3])
+    return {
+        "header": _header(t, parent),
+        "child_frame_id": child,
+        "transform": {
+            "translation": dict(zip("xyz", map(float, T[:3, 3]), strict=True)),
+            "rotation": {"x": x, "y": y, "z": z, "w": w},
+        },
+    }
+
+
 def _image(t: float, width: int, encoding: str, step: int, data: bytes) -> dict:
     """A sensor_msgs/msg/Image message of H rows."""
     return {"header": _header(t), "height": H, "width": width, "encoding": encoding,
@@ -238,17 +251,6 @@ def test_tf_chain_world_to_camera(tmp_path: Path) -> None:
     p = tmp_path / "tf.mcap"
     r = Rec(p)
 
-    def tr(parent: str, child: str, T: np.ndarray, t: float) -> dict:
-        w, x, y, z = rotmat_to_quat_np(T[:3, :3])
-        return {
-            "header": _header(t, parent),
-            "child_frame_id": child,
-            "transform": {
-                "translation": dict(zip("xyz", map(float, T[:3, 3]), strict=True)),
-                "rotation": {"x": x, "y": y, "z": z, "w": w},
-            },
-        }
-
     map_odom, base_cam = _pose(10), _pose(11)
     optical = np.eye(4)
     optical[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]  # camera_link -> optical frame (REP 103)
@@ -257,9 +259,9 @@ def test_tf_chain_world_to_camera(tmp_path: Path) -> None:
         "tf2_msgs/msg/TFMessage",
         {
             "transforms": [
-                tr("map", "odom", map_odom, 0.0),
-                tr("base_link", "camera_link", base_cam, 0.0),
-                tr("camera_link", "camera_optical", optical, 0.0),
+                _tf("map", "odom", map_odom, 0.0),
+                _tf("base_link", "camera_link", base_cam, 0.0),
+                _tf("camera_link", "camera_optical", optical, 0.0),
             ]
         },
         t_of(0) - 1,
@@ -272,7 +274,7 @@ def test_tf_chain_world_to_camera(tmp_path: Path) -> None:
                 "tf2_msgs/msg/TFMessage",
                 {
                     "transforms": [
-                        tr("odom", "base_link", _pose(k) if dt == 0 else _pose(20), t + dt)
+                        _tf("odom", "base_link", _pose(k) if dt == 0 else _pose(20), t + dt)
                     ]
                 },
                 t + dt,
@@ -372,3 +374,153 @@ def test_gsg_writer_round_trip(tmp_path: Path) -> None:
                 assert g.pose is None
             else:
                 np.testing.assert_allclose(g.pose, f.pose, atol=1e-9)
+
+
+# ------------------------------------------------------------------ depth with its own camera
+
+
+def _cam_info(cam: Camera, t: float, frame: str) -> dict:
+    K = cam.K
+    return {**_info(t), "header": _header(t, frame), "height": cam.height, "width": cam.width,
+            "k": K.reshape(-1).tolist(), "p": np.hstack([K, np.zeros((3, 1))]).reshape(-1).tolist()}  # fmt: skip
+
+
+STEP_COLOR, STEP_DEPTH = Camera(20, 20, 16, 12, 32, 24), Camera(10, 10, 8, 6, 16, 12)
+
+
+def write_unaligned(path: Path, tf: bool) -> Path:
+    """A 32x24 colour camera and a 16x12 depth camera with their own CameraInfo; depth sees a
+    step (1 m left of its column 8, 2 m right); the colour camera is 0.1 m along -x of it, in
+    /tf_static from the images' frame_ids when ``tf``."""
+    r = Rec(path)
+    T = np.eye(4)
+    T[0, 3] = 0.1  # T_color_depth: depth-frame points move +0.1 m in x
+    if tf:
+        r.put("/tf_static", "tf2_msgs/msg/TFMessage",
+              {"transforms": [_tf("cam_color_optical", "cam_depth_optical", T, 0.0)]}, t_of(0))  # fmt: skip
+    mm = np.full((12, 16), 2000, np.uint16)
+    mm[:, :8] = 1000
+    for k in range(2):
+        t = t_of(k)
+        r.put("/cam/color/camera_info", "sensor_msgs/msg/CameraInfo",
+              _cam_info(STEP_COLOR, t, "cam_color_optical"), t)  # fmt: skip
+        r.put("/cam/depth/camera_info", "sensor_msgs/msg/CameraInfo",
+              _cam_info(STEP_DEPTH, t, "cam_depth_optical"), t)  # fmt: skip
+        rgb = np.zeros((24, 32, 3), np.uint8)
+        msg = {**_image(t, 32, "rgb8", 96, rgb.tobytes()), "height": 24,
+               "header": _header(t, "cam_color_optical")}  # fmt: skip
+        r.put("/cam/color/image_raw", "sensor_msgs/msg/Image", msg, t)
+        msg = {**_image(t, 16, "16UC1", 32, mm.tobytes()), "height": 12,
+               "header": _header(t, "cam_depth_optical")}  # fmt: skip
+        r.put("/cam/depth/image_rect_raw", "sensor_msgs/msg/Image", msg, t)
+    r.close()
+    return path
+
+
+def _step_expected() -> np.ndarray:
+    """Depth pixel x at z lands on colour columns 20 (x - 8) / 10 + 2 / z + 16 +- 1 (parallax of
+    the 0.1 m baseline): near 1 .. 17, far 16 .. 31; near wins the overlap, column 0 has none."""
+    out = np.zeros((24, 32), np.float32)
+    out[:, 1:18] = 1.0
+    out[:, 18:] = 2.0
+    return out
+
+
+def test_unaligned_depth_is_registered_with_tf_or_the_config(tmp_path: Path) -> None:
+    p = write_unaligned(tmp_path / "tf.mcap", tf=True)
+    src = McapSource(McapConfig(path=p))
+    reg = src.depth_registration
+    assert reg["mode"] == "registered" and reg["extrinsic_from"] == "tf"
+    assert reg["depth_intrinsics"]["width"] == 16 and src.camera == STEP_COLOR
+    frames = list(src)
+    assert len(frames) == 2
+    for f in frames:
+        np.testing.assert_array_equal(f.depth, _step_expected())
+    T = np.eye(4)
+    T[0, 3] = 0.1
+    q = write_unaligned(tmp_path / "plain.mcap", tf=False)
+    src = McapSource(McapConfig(path=q, color_from_depth=T.reshape(-1).tolist()))
+    assert src.depth_registration["extrinsic_from"] == "config"
+    np.testing.assert_array_equal(next(iter(src)).depth, _step_expected())
+
+
+def test_unaligned_depth_without_extrinsic_is_refused(tmp_path: Path) -> None:
+    p = write_unaligned(tmp_path / "plain.mcap", tf=False)
+    with pytest.raises(SourceError) as err:
+        McapSource(McapConfig(path=p))
+    msg = str(err.value)
+    assert "/cam/depth/image_rect_raw is not in the colour camera" in msg
+    assert "fx 10.0, 16x12" in msg and "fx 20.0, 32x24" in msg
+    assert "source.color_from_depth" in msg and "source.depth_aligned=true" in msg
+    # declared aligned: used as it is, so a depth of another size is a frame error
+    src = McapSource(McapConfig(path=p, depth_aligned=True))
+    assert src.depth_registration["mode"] == "aligned"
+    with pytest.raises(SourceError, match="mismatch"):
+        list(src)
+    with pytest.raises(SourceError, match="16 numbers"):
+        McapSource(McapConfig(path=p, color_from_depth=[1.0, 0.0]))
+
+
+def test_gsg_record_output_says_its_depth_is_aligned(tmp_path: Path) -> None:
+    out = tmp_path / "rec.mcap"
+    frame = Frame(index=0, timestamp=1.0, rgb=_rgb(0), depth=(_depth_mm(0) / 1e3).astype(np.float32),
+                  camera=CAM)  # fmt: skip
+    with FrameMcapWriter(out) as w:
+        w.write(frame)
+    src = McapSource(McapConfig(path=out))
+    reg = src.depth_registration
+    assert reg["mode"] == "aligned" and McapTopics().depth_info in reg["why"]
+    np.testing.assert_allclose(next(iter(src)).depth, frame.depth, atol=0.5e-3)
+
+
+# ------------------------------------------------------------------------- schemas it cannot read
+
+
+def test_ros1_field_names_are_read_lower_case() -> None:
+    from gsg_plugins.sources._mcap_msgs import ros2_field_names
+
+    text = ("std_msgs/Header header\nfloat64[] D  # distortion\nfloat64[9] K\nuint8 MONO=0\n"
+            "=" * 80 + "\nMSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\n")  # fmt: skip
+    out = ros2_field_names(text)
+    assert "float64[] d  # distortion\nfloat64[9] k\n" in out
+    assert "uint8 MONO=0" in out and "MSG: std_msgs/Header" in out and "header\n" in out
+
+
+def _raw_mcap(path: Path, channels: list[tuple[str, str, str, str, str]]) -> Path:
+    """(topic, schema name, schema encoding, schema text, message encoding) channels with one
+    message each of junk bytes, written with mcap's own writer."""
+    from mcap.writer import Writer as RawWriter
+
+    with open(path, "wb") as f:
+        w = RawWriter(f)
+        w.start()
+        for topic, name, enc, text, msg_enc in channels:
+            sid = w.register_schema(name=name, encoding=enc, data=text.encode())
+            cid = w.register_channel(topic=topic, message_encoding=msg_enc, schema_id=sid)
+            w.add_message(channel_id=cid, log_time=1, data=b"\x00\x01\x00\x00", publish_time=1)
+        w.finish()
+    return path
+
+
+def test_unreadable_schemas_name_the_topic_schema_and_cause(tmp_path: Path) -> None:
+    bad = _raw_mcap(tmp_path / "bad.mcap", [
+        ("/diag", "foo_msgs/msg/Odd", "ros2msg", "float64[9 x\n", "cdr"),  # not read: ignored
+        ("/cam/color/camera_info", "sensor_msgs/msg/CameraInfo", "ros2msg",
+         "std_msgs/Header header\nfloat64[9 K\n", "cdr"),
+    ])  # fmt: skip
+    with pytest.raises(SourceError) as err:
+        McapSource(McapConfig(path=bad))
+    msg = str(err.value)
+    assert "topic /cam/color/camera_info" in msg and "sensor_msgs/msg/CameraInfo (ros2msg)" in msg
+    assert "float64[9 K" in msg or "Error" in msg  # the parser's complaint
+    assert "/diag" not in msg
+    ros1 = _raw_mcap(tmp_path / "ros1.mcap", [
+        ("/cam/color/image_raw", "sensor_msgs/Image", "ros1msg", "uint32 height\n", "ros1"),
+    ])  # fmt: skip
+    with pytest.raises(SourceError, match=r"/cam/color/image_raw .*'ros1'.*rosbags-convert"):
+        McapSource(McapConfig(path=ros1))
+    only_other = _raw_mcap(tmp_path / "other.mcap", [
+        ("/diag", "foo_msgs/msg/Odd", "ros2msg", "float64[9 x\n", "cdr"),
+    ])  # fmt: skip
+    with pytest.raises(SourceError, match="cannot choose the depth topic"):
+        McapSource(McapConfig(path=only_other))

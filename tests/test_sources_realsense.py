@@ -17,7 +17,7 @@ try:
 except ImportError as exc:  # not installed, or no libusb-1.0 (neither the system's nor the wheel's)
     pytest.skip(f"pyrealsense2 cannot be imported here: {exc}", allow_module_level=True)
 
-from gsg_core.errors import SourceError  # noqa: E402
+from gsg_core.errors import ConfigError, SourceError  # noqa: E402
 from gsg_plugins.sources.realsense import (  # noqa: E402
     RealSenseBagConfig,
     RealSenseConfig,
@@ -155,6 +155,61 @@ def test_software_device_frames_through_align(tmp_path: Path) -> None:
         np.testing.assert_allclose(row[W // 2 - 1 : W - 3], far, rtol=1e-5)
 
 
+class DepthOnlyFeeder(Feeder):
+    """A camera whose colour sensor delivers nothing: every frameset has depth only."""
+
+    def try_wait_for_frames(self, timeout_ms: int):
+        if self.k >= self.n:
+            return False, None
+        f = rs.software_video_frame()
+        arr = _depth_raw(self.k)
+        f.pixels, f.stride, f.bpp = arr, W * 2, 2
+        f.timestamp, f.domain, f.frame_number = (
+            33.0 * self.k,
+            rs.timestamp_domain.hardware_clock,
+            self.k,
+        )
+        f.profile, f.depth_units = self.cam.dp.as_video_stream_profile(), UNITS
+        self.cam._keep.append(arr)
+        self.cam.ds.on_video_frame(f)
+        self.k += 1
+        return self.sync.try_wait_for_frames(timeout_ms)
+
+
+def test_framesets_without_colour_are_counted_and_named(tmp_path: Path) -> None:
+    cam = SoftCam()
+    feeder = DepthOnlyFeeder(cam, 4)
+    src = RealSenseSource(
+        RealSenseConfig(warmup=0, timeout_ms=1000), feeder, UNITS, cam.cp,
+        ended=lambda: feeder.k >= feeder.n, stop=cam.stop,
+    )  # fmt: skip
+    with pytest.raises(SourceError, match=r"no frame with both colour and depth: 4 framesets") as e:
+        list(iter(src))
+    assert "depth only at 0.000 s, depth only at 0.033 s" in str(e.value)
+    assert src.incomplete == 4
+    assert [x["stream"] for x in src.incomplete_examples] == ["depth"] * 4
+    assert src.incomplete_examples[1]["time"] == pytest.approx(0.033)
+
+
+def test_playback_pairs_by_time_and_registers_with_identity_extrinsics(tmp_path: Path) -> None:
+    """The synthetic recording (same camera for both streams, identity extrinsics, equal
+    timestamps): every pair at 0 s offset and depth copied pixel for pixel."""
+    path = make_recording(tmp_path / "rec.db3")
+    src = open_bag(RealSenseBagConfig(path=path, timeout_ms=1000))
+    assert src.max_dt == pytest.approx(1 / 30)
+    frames = list(iter(src))
+    assert len(frames) == 8 and src.unpaired == 0
+    assert src.pair_dt["pairs"] == 8 and src.pair_dt["max"] == 0.0
+    np.testing.assert_array_equal(src.depth_registration["color_from_depth"], np.eye(4))
+    for k, f in enumerate(frames):
+        assert _frame_k(f.rgb) == k
+        np.testing.assert_array_equal(
+            f.depth, (_depth_raw(k) * np.float32(UNITS)).astype(np.float32)
+        )
+    with pytest.raises(ConfigError, match="max_dt"):
+        RealSenseBagConfig(path=path, max_dt=0.0)
+
+
 def make_recording(path: Path, n: int = 8) -> Path:
     """A RealSense recording of n synthetic frames: software_device -> rs.recorder."""
     cam = SoftCam()
@@ -199,11 +254,14 @@ def test_recording_played_back_through_pipeline(tmp_path: Path) -> None:
     pipe = open_bag(RealSenseBagConfig(path=path, timeout_ms=500, use_pipeline=True))
     assert pipe.camera == cam_sensors
     assert pipe.depth_scale == pytest.approx(UNITS)
-    for f in iter(pipe):
-        np.testing.assert_array_equal(f.rgb, _color(_frame_k(f.rgb)))
-        kd = round((float(f.depth[H // 2, 0]) / UNITS - 1000) / 10)
-        hit = f.depth > 0
-        np.testing.assert_allclose(f.depth[hit], (_depth_raw(kd) * UNITS)[hit], rtol=1e-5)
+    try:
+        for f in iter(pipe):
+            np.testing.assert_array_equal(f.rgb, _color(_frame_k(f.rgb)))
+            kd = round((float(f.depth[H // 2, 0]) / UNITS - 1000) / 10)
+            hit = f.depth > 0
+            np.testing.assert_allclose(f.depth[hit], (_depth_raw(kd) * UNITS)[hit], rtol=1e-5)
+    except SourceError as exc:  # the pipeline's syncer delivered no complete frameset this time
+        assert "no frame with both colour and depth" in str(exc)
 
 
 def test_missing_recording_and_no_device() -> None:

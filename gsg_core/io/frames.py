@@ -86,6 +86,12 @@ def output_size(width: int, height: int, opts: FrameOptions) -> tuple[int, int]:
     return width, height
 
 
+def camera_dict(cam: Camera) -> dict:
+    """{fx, fy, cx, cy, width, height} of a camera (for reports)."""
+    return {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
+            "width": cam.width, "height": cam.height}  # fmt: skip
+
+
 def output_camera(native: Camera, opts: FrameOptions) -> Camera:
     """The camera of the frames a source yields: ``native`` (the camera at the recorded size,
     after undistortion when enabled, which keeps K) with its intrinsics scaled to
@@ -116,6 +122,128 @@ def associate(a: list[float], b: list[float], max_dt: float) -> list[tuple[int, 
             used_b.add(j)
             pairs.append((i, j))
     return sorted(pairs)
+
+
+@dataclass
+class StreamEvent:
+    """One frame of a two-stream recording as it arrives: ``stream`` 0 (colour) or 1 (depth),
+    its time in seconds, and whatever the caller attaches (the image)."""
+
+    stream: int
+    t: float
+    payload: Any = None
+
+
+@dataclass
+class Unpaired:
+    """A frame :func:`pair_streams` left without a partner, and the time to the nearest frame of
+    the other stream it saw (None when it saw none)."""
+
+    event: StreamEvent
+    nearest_dt: float | None
+
+
+def pair_streams(
+    events: Iterable[StreamEvent], max_dt: float
+) -> Iterator[tuple[StreamEvent, StreamEvent] | Unpaired]:
+    """Pair two interleaved streams (each in non-decreasing time) as they arrive.
+
+    A frame of stream 0 and one of stream 1 pair when each is the other's nearest unpaired frame
+    and they are at most ``max_dt`` seconds apart (ties go to the earlier frame), so pairs never
+    cross. Yields ``(event0, event1)`` pairs and :class:`Unpaired` frames in time order; only the
+    frames of the last ~2 ``max_dt`` seconds are held.
+    """
+    queues: tuple[list[StreamEvent], list[StreamEvent]] = ([], [])
+    latest = [-math.inf, -math.inf]
+    last_done = [math.nan, math.nan]
+
+    def miss(s: int) -> Unpaired:
+        e = queues[s].pop(0)
+        other = [abs(x - e.t) for x in (last_done[1 - s],) if not math.isnan(x)]
+        other += [abs(q.t - e.t) for q in queues[1 - s][:1]]
+        last_done[s] = e.t
+        return Unpaired(e, min(other) if other else None)
+
+    def resolve() -> Iterator[tuple[StreamEvent, StreamEvent] | Unpaired]:
+        while queues[0] or queues[1]:
+            if not (queues[0] and queues[1]):
+                s = 0 if queues[0] else 1  # the other stream's next frame comes at latest[1-s]
+                if latest[1 - s] - queues[s][0].t > max_dt:
+                    yield miss(s)
+                    continue
+                return
+            s = 0 if queues[0][0].t <= queues[1][0].t else 1  # the earliest waiting frame
+            x, y = queues[s][0], queues[1 - s][0]
+            gap = y.t - x.t  # y is x's nearest: every other frame of y's stream comes later
+            if gap > max_dt:
+                yield miss(s)
+                continue
+            if any(abs(q.t - y.t) < gap for q in queues[s][1:]):
+                yield miss(s)  # a later frame of x's stream is nearer to y: x has no partner
+                continue
+            if latest[s] < y.t + gap:
+                return  # a frame of x's stream nearer to y may still come
+            queues[s].pop(0)
+            queues[1 - s].pop(0)
+            last_done[s], last_done[1 - s] = x.t, y.t
+            yield (x, y) if s == 0 else (y, x)
+
+    for ev in events:
+        queues[ev.stream].append(ev)
+        latest[ev.stream] = max(latest[ev.stream], ev.t)
+        yield from resolve()
+    latest[0] = latest[1] = math.inf
+    yield from resolve()
+
+
+def unpaired_example(stream: str, t: float, nearest_dt: float | None) -> dict:
+    """How ``gsg sources inspect`` lists a frame left without a partner: its stream ("color" or
+    "depth"), its time and the time to the other stream's nearest frame (seconds, or None)."""
+    return {"stream": stream, "time": float(t), "nearest_dt": nearest_dt}
+
+
+def pair_summary(max_dt: float, dts: Sequence[float]) -> dict:
+    """The pairing tolerance and the |colour - depth| time differences of the pairs (seconds)."""
+    d = np.abs(np.asarray(dts, dtype=np.float64))
+    return {
+        "max_dt": float(max_dt),
+        "pairs": int(d.size),
+        "median": float(np.median(d)) if d.size else None,
+        "max": float(d.max()) if d.size else None,
+    }
+
+
+def unpaired_frames(
+    color: Sequence[float], depth: Sequence[float], pairs: Sequence[tuple[int, int]]
+) -> list[dict]:
+    """:func:`unpaired_example` of every colour and depth time not in ``pairs`` (index pairs, as
+    :func:`associate` gives), in time order."""
+    out = []
+    for name, times, other, used in (
+        ("color", color, depth, {i for i, _ in pairs}),
+        ("depth", depth, color, {j for _, j in pairs}),
+    ):
+        ref = np.sort(np.asarray(other, dtype=np.float64))
+        for i, t in enumerate(times):
+            if i in used:
+                continue
+            k = int(np.searchsorted(ref, t))
+            near = [abs(ref[j] - t) for j in (k - 1, k) if 0 <= j < len(ref)]
+            out.append(unpaired_example(name, t, float(min(near)) if near else None))
+    return sorted(out, key=lambda e: e["time"])
+
+
+def describe_unpaired(examples: Sequence[dict], count: int, max_dt: float, shown: int = 3) -> str:
+    """One sentence about the frames left without a partner, naming the first ``shown``."""
+
+    def one(e: dict) -> str:
+        other = "depth" if e["stream"] == "color" else "colour"
+        near = (f"nearest {other} {e['nearest_dt']:.3f} s away" if e["nearest_dt"] is not None
+                else f"no {other} frame")  # fmt: skip
+        return f"{e['stream']} at {e['time']:.3f} s ({near})"
+
+    listed = "; ".join(one(e) for e in examples[:shown])
+    return f"{count} frame(s) had no partner within max_dt {max_dt:.3f} s: {listed}"
 
 
 def nearest(times: np.ndarray, t: float, max_dt: float) -> int | None:
@@ -183,12 +311,14 @@ def depth_from_uint16(raw: np.ndarray, scale: float, invalid: Sequence[int] = (0
 
 
 def read_matrix(path: Path, shape: tuple[int, ...], what: str = "") -> np.ndarray:
-    """A whitespace-separated text matrix of ``shape`` (e.g. a 4x4 pose, a 3x3 K), float64."""
+    """A text matrix of ``shape`` (e.g. a 4x4 pose, a 3x3 K), float64: numbers separated by
+    whitespace, commas, or both (``a b c d`` and ``a,b,c,d`` lines alike)."""
     where = f"{what}: " if what else ""
     if not path.is_file():
         raise SourceError(f"{where}file not found: {path}")
     try:
-        vals = np.array(path.read_text(encoding="utf-8").split(), dtype=np.float64)
+        text = path.read_text(encoding="utf-8")
+        vals = np.array(text.replace(",", " ").split(), dtype=np.float64)
     except (ValueError, UnicodeDecodeError) as exc:
         raise SourceError(f"{where}cannot parse numbers in {path}: {exc}") from None
     if vals.size != int(np.prod(shape)):
@@ -646,7 +776,11 @@ def inspect_source(source, sample: int = 5) -> dict:
         "invalid_poses",
         "no_pose",
         "unpaired",
+        "unpaired_examples",
+        "pair_dt",
         "incomplete",
+        "incomplete_examples",
+        "depth_registration",
         "damage",
         "preset",
         "color_topic",

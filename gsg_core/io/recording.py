@@ -4,6 +4,7 @@ Topics (defaults of ``McapTopics``; the mcap source's auto-detection finds them)
   color        sensor_msgs/msg/Image rgb8, or sensor_msgs/msg/CompressedImage jpeg/png
   depth        sensor_msgs/msg/Image 16UC1 in millimetres (aligned to colour)
   camera_info  sensor_msgs/msg/CameraInfo (plumb_bob, k = colour intrinsics)
+  depth_info   the same CameraInfo beside the depth topic: depth is in the colour camera
   odom         nav_msgs/msg/Odometry of the colour optical frame in the world, when a frame has a pose
 
 The message definitions below are the ROS 2 ones, concatenated with their dependencies the way
@@ -115,6 +116,8 @@ class McapTopics:
     """Depth images aligned to colour."""
     camera_info: str = "/camera/color/camera_info"
     """Intrinsics of the colour stream."""
+    depth_info: str = "/camera/aligned_depth_to_color/camera_info"
+    """Intrinsics of the depth stream: the colour camera's (the depth is aligned to colour)."""
     odom: str = "/odom"
     """Camera poses (nav_msgs/Odometry), when frames have them."""
     world_frame: str = "world"
@@ -162,7 +165,7 @@ class FrameMcapWriter:
         return {"stamp": ros_stamp(t), "frame_id": frame_id}
 
     def write(self, frame: Frame) -> None:
-        """Write one frame: camera info, colour, depth (mm) and, if it has one, its pose."""
+        """Write one frame: camera infos, colour, depth (mm) and, if it has one, its pose."""
         import cv2
 
         t, tp = frame.timestamp, self.topics
@@ -183,6 +186,7 @@ class FrameMcapWriter:
             "roi": {"x_offset": 0, "y_offset": 0, "height": 0, "width": 0, "do_rectify": False},
         }
         self._put(tp.camera_info, "sensor_msgs/msg/CameraInfo", info, ns)
+        self._put(tp.depth_info, "sensor_msgs/msg/CameraInfo", info, ns)
         if self.color_format == "raw":
             msg = {
                 "header": self._header(t, tp.camera_frame),

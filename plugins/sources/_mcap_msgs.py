@@ -1,12 +1,20 @@
-"""Decoding of the ROS 2 messages the mcap source reads: images, camera info, poses, TF chains.
+"""Decoding of the ROS 2 messages the mcap source reads: images, camera info, poses, TF chains,
+and the schemas they come with.
 
-Plain functions on decoded mcap_ros2 messages (attribute access, ROS 2 field names).
+Plain functions on decoded mcap_ros2 messages (attribute access, ROS 2 field names). Schemas that
+carry ROS 1 field names (a ROS 1 bag converted to mcap keeps sensor_msgs/CameraInfo's ``D``,
+``K``, ``R``, ``P``) are read with the names lower-cased: CDR is positional, so the bytes decode
+the same.
 """
 
 from __future__ import annotations
 
 import bisect
+import contextlib
+import io
+import re
 from collections import defaultdict, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,8 +27,84 @@ CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 ODOMETRY = "nav_msgs/msg/Odometry"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 TF = "tf2_msgs/msg/TFMessage"
+TRANSFORM = "geometry_msgs/msg/Transform"
+"""A RealSense SDK recording's per-stream extrinsics (``<stream>/tf/<reference>``)."""
 IMAGE_TYPES = (IMAGE, COMPRESSED)
 POSE_TYPES = (ODOMETRY, POSE_STAMPED)
+USED_TYPES = (*IMAGE_TYPES, CAMERA_INFO, *POSE_TYPES, TF, TRANSFORM)
+"""The message types the mcap source decodes; other topics are only counted."""
+
+_ROS2_NAME = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")
+_FIELD = re.compile(r"^(\s*)(\S+)(\s+)([A-Za-z][A-Za-z0-9_]*)(\s.*)?$")
+
+
+def ros2_field_names(text: str) -> str:
+    """A concatenated message definition with every field name that is not a valid ROS 2 name
+    lower-cased (``float64[9] K`` -> ``float64[9] k``). Constants (``uint8 MONO=0``), comments,
+    ``MSG:`` lines and separators are kept as they are."""
+    out = []
+    for line in text.splitlines():
+        code = line.split("#", 1)[0]
+        m = _FIELD.match(code)
+        if m and "=" not in code and m.group(2) != "MSG:" and not _ROS2_NAME.match(m.group(4)):
+            rest = line[m.end(4) :]
+            line = f"{m.group(1)}{m.group(2)}{m.group(3)}{m.group(4).lower()}{rest}"
+        out.append(line)
+    return "\n".join(out) + ("\n" if text.endswith("\n") else "")
+
+
+class SchemaDecoders:
+    """CDR decoders of a file's ros2msg schemas, one per schema id (mcap_ros2's parser), reading
+    ROS 1 field names as lower case. A schema that still cannot be parsed is a SourceError
+    naming the file, the topic, the schema and the parser's complaint."""
+
+    def __init__(self, path: object) -> None:
+        from mcap_ros2.decoder import DecoderFactory
+
+        self.path = path
+        self._factory = DecoderFactory()
+        self._cache: dict[int, Callable | None] = {}
+
+    def __call__(self, topic: str, channel, schema) -> Callable | None:
+        """The decoder of a channel's messages; None when they are not CDR with a ros2msg
+        schema (``unsupported`` says why)."""
+        if schema is None or channel.message_encoding != "cdr" or schema.encoding != "ros2msg":
+            return None
+        if schema.id in self._cache:
+            return self._cache[schema.id]
+        from mcap.records import Schema
+
+        text = schema.data.decode("utf-8", errors="replace")
+        fixed = ros2_field_names(text)
+        if fixed != text:  # renamed before parsing: the parser prints what it rejects
+            schema = Schema(id=schema.id, name=schema.name, encoding=schema.encoding,
+                            data=fixed.encode())  # fmt: skip
+        said = io.StringIO()  # the parser prints the line it rejects to stderr
+        try:
+            with contextlib.redirect_stderr(said):
+                dec = self._factory.decoder_for(channel.message_encoding, schema)
+        except Exception as exc:  # the vendored rosidl parser raises NameError, ValueError, ...
+            line = said.getvalue().strip().splitlines()
+            raise SourceError(
+                f"mcap: {self.path}: topic {topic}: cannot read its schema {schema.name} "
+                f"({schema.encoding}): {type(exc).__name__}: {exc}"
+                + (f" [{line[-1]}]" if line else "")
+            ) from None
+        self._cache[schema.id] = dec
+        return dec
+
+    @staticmethod
+    def unsupported(channel, schema) -> str:
+        """Why a channel has no decoder (empty when it has one or may have one)."""
+        if schema is None:
+            return "it has no schema"
+        if channel.message_encoding != "cdr" or schema.encoding != "ros2msg":
+            return (
+                f"its messages are {channel.message_encoding!r} with a {schema.encoding!r} schema; "
+                "the mcap source reads ROS 2 recordings (cdr, ros2msg), e.g. a ROS 1 bag "
+                "converted with rosbags-convert --dst-storage mcap"
+            )
+        return ""
 
 
 def normalise_type(name: str) -> str:
@@ -114,6 +198,36 @@ def pose_to_matrix(position, orientation, what: str) -> np.ndarray:
         orientation.w,
     ]
     return pose_from_tum(vals, what)
+
+
+def transform_of(msg, what: str) -> np.ndarray:
+    """4x4 of a geometry_msgs Transform (translation + rotation quaternion x y z w)."""
+    return pose_to_matrix(msg.translation, msg.rotation, what)
+
+
+def realsense_extrinsic(
+    transforms: dict[str, np.ndarray], color_topic: str, depth_topic: str
+) -> np.ndarray | None:
+    """T_color_depth from a RealSense SDK recording's per-stream extrinsics, or None.
+
+    Beside ``<stream>/image/data`` the SDK writes ``<stream>/tf/<ref>`` (geometry_msgs/Transform,
+    first message of each in ``transforms``): the transform taking points from the reference
+    stream ``ref``'s frame into that stream's. With the same reference for both streams,
+    T_color_depth = tf(colour) @ tf(depth)^-1.
+    """
+    from gsg_core.geometry import invert_pose_np
+
+    def of(topic: str) -> dict[str, np.ndarray]:
+        if "/image/" not in topic:
+            return {}
+        prefix = topic.rsplit("/image/", 1)[0] + "/tf/"
+        return {t[len(prefix) :]: T for t, T in transforms.items() if t.startswith(prefix)}
+
+    c, d = of(color_topic), of(depth_topic)
+    common = sorted(set(c) & set(d))
+    if not common:
+        return None
+    return c[common[0]] @ invert_pose_np(d[common[0]])
 
 
 def pose_of(msg, datatype: str, what: str) -> np.ndarray:

@@ -1,7 +1,10 @@
 """``mcap`` source: ROS 2 recordings in mcap files, read with mcap + mcap-ros2-support (no ROS).
 
 Colour: sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8, mono8) or CompressedImage (jpeg, png).
-Depth: sensor_msgs/Image 16UC1 (mm, ``depth_scale``) or 32FC1 (m), aligned to colour.
+Depth: sensor_msgs/Image 16UC1 (mm, ``depth_scale``) or 32FC1 (m). Depth with a CameraInfo of its
+own that differs from colour's is registered into the colour camera (gsg_core.io.register) with
+the extrinsic from the config, /tf, or a RealSense recording's per-stream tf; without any, it is
+refused with a message that says how to give one.
 Intrinsics: sensor_msgs/CameraInfo (k, d, width, height) or ``intrinsics`` in the config.
 Pose: nav_msgs/Odometry or geometry_msgs/PoseStamped on ``pose_topic``, or the tf2_msgs/TFMessage
 chain (/tf, /tf_static) from ``world_frame`` to ``camera_frame``.
@@ -16,8 +19,9 @@ before the damage, with a warning saying where it stopped.
 from __future__ import annotations
 
 import logging
+import math
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Optional
@@ -30,13 +34,18 @@ from gsg_core.io.frames import (
     RawFrame,
     SkipLog,
     associate,
+    camera_dict,
     check_sizes,
+    describe_unpaired,
     finish_frame,
     nearest,
     output_camera,
+    pair_summary,
     rigid_pose,
     select_indices,
+    unpaired_frames,
 )
+from gsg_core.io.register import register_depth
 from gsg_core.registry import PluginSpec, requires_modules
 from gsg_core.types import Camera, Frame, PoseSource
 from gsg_plugins.sources import _mcap_msgs as M
@@ -56,6 +65,17 @@ class McapConfig(FrameOptions):
     """Depth topic (Image 16UC1/32FC1); empty = the image topic with 'depth' in its name."""
     camera_info_topic: str = ""
     """CameraInfo of the colour stream; empty = the CameraInfo topic nearest the colour topic."""
+    depth_camera_info_topic: str = ""
+    """CameraInfo of the depth stream; empty = the CameraInfo topic nearest the depth topic, when
+    that is another one than the colour's (none: depth is taken to be in the colour camera)."""
+    depth_aligned: Optional[bool] = None
+    """Whether depth is already in the colour camera (registered, e.g. aligned_depth_to_color).
+    null = from the CameraInfos: aligned unless depth has its own with other intrinsics or size;
+    true = use depth as it is; false = always register it into the colour camera."""
+    color_from_depth: Optional[list[float]] = None
+    """16 numbers, row-major: the rigid transform (metres) taking points from the depth camera's
+    optical frame into the colour camera's, for registering depth; null = from /tf (the depth and
+    colour images' frame_ids) or a RealSense recording's per-stream extrinsics."""
     pose_topic: str = ""
     """Odometry or PoseStamped topic; empty = the only one in the file (or none, or TF)."""
     world_frame: str = ""
@@ -74,6 +94,16 @@ class McapConfig(FrameOptions):
     """16-bit depth units per metre."""
     intrinsics: Optional[tuple[float, float, float, float]] = None
     """(fx, fy, cx, cy) when the recording has no CameraInfo (or to override it)."""
+
+
+def _shared_prefix(a: str, b: str) -> int:
+    """Length of the common prefix of two topic names."""
+    n = 0
+    for x, y in zip(a, b, strict=False):
+        if x != y:
+            break
+        n += 1
+    return n
 
 
 def _mcap_available():
@@ -106,6 +136,8 @@ class _Index:
     bad_poses: int = 0
     first: dict[str, tuple[str, object]] = field(default_factory=dict)
     """The first decoded message of each image topic (for the image size)."""
+    transforms: dict[str, np.ndarray] = field(default_factory=dict)
+    """The first geometry_msgs/Transform of each topic (a RealSense recording's extrinsics)."""
     messages: int = 0
     damage: str = ""
 
@@ -156,18 +188,38 @@ class McapSource:
         self.native, self.dist = self._camera(idx)
         self.pose_mode, pose_lookup = self._pose_lookup(idx)
 
+        self.depth_registration = self._depth_mapping(idx)
+        """How depth gets into the colour camera (``gsg sources inspect`` shows it)."""
+
         colors, depths = idx.stamps[self.color_topic], idx.stamps[self.depth_topic]
-        pairs = associate([s.t for s in colors], [s.t for s in depths], cfg.max_dt)
+        ct, dt = [s.t for s in colors], [s.t for s in depths]
+        pairs = associate(ct, dt, cfg.max_dt)
+        missed = unpaired_frames(ct, dt, pairs)
         if not pairs:
+            gaps = [e["nearest_dt"] for e in missed if e["nearest_dt"] is not None]
+            closest = (
+                f"; the nearest colour and depth stamps are {min(gaps):.3f} s apart (a larger "
+                "source.max_dt pairs them)"
+                if gaps
+                else ""
+            )
             raise SourceError(
                 f"mcap: {self.path}: no colour/depth pairs within {cfg.max_dt} s "
-                f"({len(colors)} on {self.color_topic}, {len(depths)} on {self.depth_topic}): "
-                "empty sequence" + (f"; {self.damage}" if self.damage else "")
+                f"({len(colors)} on {self.color_topic}, {len(depths)} on {self.depth_topic})"
+                f"{closest}: empty sequence" + (f"; {self.damage}" if self.damage else "")
             )
         self.n_total = len(pairs)
-        self.unpaired = len(colors) + len(depths) - 2 * len(pairs)
+        self.unpaired = len(missed)
         """Colour and depth messages without a partner within max_dt (dropped by the recorder or
         the camera); ``gsg sources inspect`` reports them."""
+        self.unpaired_examples = missed[:10]
+        self.pair_dt = pair_summary(cfg.max_dt, [ct[i] - dt[j] for i, j in pairs])
+        if missed:
+            log.warning(
+                "mcap: %s: %s (dropped)",
+                self.path,
+                describe_unpaired(missed, len(missed), cfg.max_dt),
+            )
         self.no_pose = 0
         self.items: list[_Item] = []
         for k in select_indices(len(pairs), cfg):
@@ -183,14 +235,17 @@ class McapSource:
             )
 
     # -- first pass ----------------------------------------------------------------------------
-    def _messages(self, decode: set[str] | None) -> Iterator[tuple[str, str, object, int, int]]:
-        """(topic, datatype, raw Message, position within topic, decoded or None) in file order.
+    def _messages(
+        self, decode: Callable[[str, str], bool]
+    ) -> Iterator[tuple[str, str, object, int, object]]:
+        """(topic, datatype, raw Message, position within topic, decoded or None) in file order;
+        a message is decoded when ``decode(topic, datatype)`` says so.
 
-        Stops at the first damaged record; sets self._damage_msg."""
+        Stops at the first damaged record; sets self._damage_msg. A topic to decode whose schema
+        cannot be read, or whose messages are not ROS 2 (CDR), is a SourceError naming it."""
         from mcap.reader import NonSeekingReader
-        from mcap_ros2.decoder import DecoderFactory
 
-        factory = DecoderFactory()
+        decoders = M.SchemaDecoders(self.path)
         counts: dict[str, int] = {}
         n = 0
         self._damage_msg = ""
@@ -214,24 +269,29 @@ class McapSource:
                 pos = counts.get(topic, 0)
                 counts[topic] = pos + 1
                 decoded = None
-                if decode is None or topic in decode:
-                    dec = factory.decoder_for(channel.message_encoding, schema)
-                    if dec is not None:
-                        try:
-                            decoded = dec(message.data)
-                        except (ValueError, struct.error, IndexError, KeyError) as exc:
-                            log.warning(
-                                "mcap: %s message %d on %s cannot be decoded: %s",
-                                self.path,
-                                pos,
-                                topic,
-                                exc,
-                            )
+                if decode(topic, dtype):
+                    dec = decoders(topic, channel, schema)
+                    if dec is None:
+                        raise SourceError(
+                            f"mcap: {self.path}: cannot read topic {topic} ({dtype or 'no type'}): "
+                            + M.SchemaDecoders.unsupported(channel, schema)
+                        )
+                    try:
+                        decoded = dec(message.data)
+                    except (ValueError, struct.error, IndexError, KeyError) as exc:
+                        log.warning(
+                            "mcap: %s message %d on %s (%s) cannot be decoded: %s",
+                            self.path,
+                            pos,
+                            topic,
+                            dtype,
+                            exc,
+                        )
                 yield topic, dtype, message, pos, decoded
 
     def _scan(self) -> _Index:
         idx = _Index()
-        for topic, dtype, message, pos, msg in self._messages(None):
+        for topic, dtype, message, pos, msg in self._messages(lambda t, d: d in M.USED_TYPES):
             idx.messages += 1
             idx.types.setdefault(topic, dtype)
             if msg is None:
@@ -254,6 +314,12 @@ class McapSource:
                 idx.poses.setdefault(topic, []).append(
                     (M.stamp_seconds(msg.header, message.log_time), T)
                 )
+            elif dtype == M.TRANSFORM:
+                what = f"{self.path}: {topic} message {pos}"
+                try:
+                    idx.transforms.setdefault(topic, M.transform_of(msg, what))
+                except SourceError as exc:
+                    self.skips.add(what, str(exc))
             elif dtype == M.TF:
                 self.tf.add(
                     msg,
@@ -321,49 +387,139 @@ class McapSource:
             return self.cfg.camera_info_topic
         if not idx.infos:
             return ""
+        return max(sorted(idx.infos), key=lambda t: _shared_prefix(t, self.color_topic))
 
-        def shared(t: str) -> int:
-            n = 0
-            for a, b in zip(t, self.color_topic, strict=False):
-                if a != b:
-                    break
-                n += 1
-            return n
+    def _depth_info_topic(self, idx: _Index) -> str:
+        """The depth stream's own CameraInfo topic, or "" when it has none."""
+        given = self.cfg.depth_camera_info_topic
+        if given:
+            if given not in idx.infos:
+                raise SourceError(f"mcap: {self.path}: no CameraInfo on {given}")
+            return given
+        if not idx.infos:
+            return ""
+        best = max(sorted(idx.infos), key=lambda t: _shared_prefix(t, self.depth_topic))
+        return "" if best == self.info_topic else best
 
-        return max(sorted(idx.infos), key=shared)
+    def _image_size(self, idx: _Index, topic: str) -> tuple[int, int]:
+        dtype, first = idx.first[topic]
+        if dtype == M.IMAGE:
+            return int(first.width), int(first.height)
+        what = f"{self.path}: first message on {topic}"
+        if topic == self.depth_topic:
+            img = M.decode_depth(first, dtype, what, self.cfg.depth_scale)
+        else:
+            img = M.decode_color(first, dtype, what)
+        return img.shape[1], img.shape[0]
+
+    def _info_camera(
+        self, idx: _Index, info_topic: str, image_topic: str
+    ) -> tuple[Camera, list[float] | None]:
+        """Camera (K, at the images' size) and OpenCV distortion (or None) of a CameraInfo."""
+        w, h = self._image_size(idx, image_topic)
+        info = idx.infos[info_topic]
+        iw, ih = int(info.width) or w, int(info.height) or h
+        if (iw, ih) != (w, h):
+            raise SourceError(
+                f"mcap: {self.path}: CameraInfo on {info_topic} is {iw}x{ih} but images on "
+                f"{image_topic} are {w}x{h}"
+            )
+        dist = None
+        if info.distortion_model in ("plumb_bob", "rational_polynomial") and len(info.d):
+            dist = [float(v) for v in info.d]
+        try:
+            return Camera.from_K(np.array(info.k, dtype=np.float64).reshape(3, 3), w, h), dist
+        except (ShapeError, ValueError) as exc:  # a zero, non-finite or short K
+            raise SourceError(f"mcap: {self.path}: CameraInfo on {info_topic}: {exc}") from None
 
     def _camera(self, idx: _Index) -> tuple[Camera, list[float] | None]:
-        dtype, first = idx.first[self.color_topic]
-        if dtype == M.IMAGE:
-            w, h = int(first.width), int(first.height)
-        else:
-            rgb = M.decode_color(first, dtype, f"{self.path}: first message on {self.color_topic}")
-            h, w = rgb.shape[:2]
+        self.info_camera: Camera | None = None
         dist = None
         if self.info_topic:
-            info = idx.infos[self.info_topic]
-            K = np.array(info.k, dtype=np.float64).reshape(3, 3)
-            iw, ih = int(info.width) or w, int(info.height) or h
-            if (iw, ih) != (w, h):
-                raise SourceError(
-                    f"mcap: {self.path}: CameraInfo on {self.info_topic} is {iw}x{ih} but images on "
-                    f"{self.color_topic} are {w}x{h}"
-                )
-            if info.distortion_model in ("plumb_bob", "rational_polynomial") and len(info.d):
-                dist = [float(v) for v in info.d]
+            self.info_camera, dist = self._info_camera(idx, self.info_topic, self.color_topic)
             if self.cfg.intrinsics is None:
-                try:
-                    return Camera.from_K(K, w, h), dist
-                except ShapeError as exc:  # a zero or non-finite K
-                    raise SourceError(
-                        f"mcap: {self.path}: CameraInfo on {self.info_topic}: {exc}"
-                    ) from None
+                return self.info_camera, dist
         if self.cfg.intrinsics is None:
             raise SourceError(
                 f"mcap: {self.path}: no CameraInfo topic; set source.intrinsics: [fx, fy, cx, cy]"
             )
+        w, h = self._image_size(idx, self.color_topic)
         fx, fy, cx, cy = self.cfg.intrinsics
         return Camera(fx, fy, cx, cy, w, h), dist
+
+    # -- depth in the colour camera --------------------------------------------------------------
+    def _depth_mapping(self, idx: _Index) -> dict:
+        """Whether depth is used as it is or registered into the colour camera (then
+        ``self._registration`` holds the depth camera and T_color_depth), and why."""
+        cfg = self.cfg
+        self._registration: tuple[Camera, np.ndarray] | None = None
+        topic = self._depth_info_topic(idx)
+        if cfg.depth_aligned:
+            return {"mode": "aligned", "why": "source.depth_aligned is true"}
+        if not topic:
+            if cfg.depth_aligned is False:
+                raise SourceError(
+                    f"mcap: {self.path}: source.depth_aligned is false but depth on "
+                    f"{self.depth_topic} has no CameraInfo of its own to register it with; "
+                    "set source.depth_camera_info_topic"
+                )
+            return {
+                "mode": "aligned",
+                "why": f"{self.depth_topic} has no CameraInfo of its own: taken to be in the "
+                "colour camera",
+            }
+        dcam, _ = self._info_camera(idx, topic, self.depth_topic)
+        if cfg.depth_aligned is None and dcam == self.info_camera:
+            return {"mode": "aligned", "why": f"its CameraInfo ({topic}) is the colour camera's"}
+        T, origin, why = self._color_from_depth(idx)
+        if T is None:
+            ccam = self.info_camera or self.native
+            raise SourceError(
+                f"mcap: {self.path}: depth on {self.depth_topic} is not in the colour camera (its "
+                f"CameraInfo on {topic}: fx {dcam.fx:.1f}, {dcam.width}x{dcam.height}; colour: fx "
+                f"{ccam.fx:.1f}, {ccam.width}x{ccam.height}) and the recording has no "
+                f"depth-to-colour extrinsic ({why}); set source.color_from_depth (16 numbers, "
+                "row-major T_color_depth) to register it, or source.depth_aligned=true if it is "
+                "registered already"
+            )
+        self._registration = (dcam, T)
+        return {
+            "mode": "registered",
+            "why": f"depth has its own camera ({topic}); extrinsic: {why}",
+            "depth_intrinsics": camera_dict(dcam),
+            "extrinsic_from": origin,
+            "color_from_depth": T.tolist(),
+        }
+
+    def _color_from_depth(self, idx: _Index) -> tuple[np.ndarray | None, str, str]:
+        """(T_color_depth or None, where from: config / tf / realsense, in words)."""
+        cfg = self.cfg
+        if cfg.color_from_depth is not None:
+            if len(cfg.color_from_depth) != 16:
+                raise SourceError(
+                    f"mcap: source.color_from_depth needs 16 numbers, got {len(cfg.color_from_depth)}"
+                )
+            T = np.array(cfg.color_from_depth, dtype=np.float64).reshape(4, 4)
+            return rigid_pose(T, "source.color_from_depth"), "config", "source.color_from_depth"
+        fc, fd = (self._frame_id(idx, t) for t in (self.color_topic, self.depth_topic))
+        if fc and fd and fc != fd:
+            chain = self.tf.chain(fc, fd)
+            T = None if chain is None else self.tf.lookup(chain, idx.stamps[self.color_topic][0].t,
+                                                          math.inf)  # fmt: skip
+            if T is not None:
+                return T, "tf", f"tf from {fd} to {fc}"
+            tf_why = f"no tf between the images' frames {fd!r} and {fc!r}"
+        else:
+            tf_why = f"the images' frame_ids {fd!r} and {fc!r} name no two frames"
+        T = M.realsense_extrinsic(idx.transforms, self.color_topic, self.depth_topic)
+        if T is not None:
+            return T, "realsense", "the RealSense recording's per-stream tf"
+        return None, "", f"{tf_why}; no RealSense <stream>/tf topics"
+
+    @staticmethod
+    def _frame_id(idx: _Index, topic: str) -> str:
+        header = getattr(idx.first[topic][1], "header", None)
+        return str(getattr(header, "frame_id", "") or "").strip("/")
 
     def _pose_lookup(self, idx: _Index):
         cfg = self.cfg
@@ -420,7 +576,7 @@ class McapSource:
         pending: dict[int, dict[str, tuple[str, object]]] = {}
         ready: dict[int, Frame | None] = {}
         nxt, out = 0, 0
-        for topic, dtype, _message, pos, msg in self._messages(topics):
+        for topic, dtype, _message, pos, msg in self._messages(lambda t, d: t in topics):
             if topic not in topics or msg is None:
                 continue
             table = want_c if topic == self.color_topic else want_d
@@ -449,6 +605,16 @@ class McapSource:
         if self._damage_msg:
             log.warning("mcap: %s (%d of %d frames read)", self._damage_msg, out, len(self.items))
 
+    def _register(self, depth: np.ndarray, name: str) -> np.ndarray:
+        dcam, T = self._registration
+        if depth.shape != (dcam.height, dcam.width):
+            raise SourceError(
+                f"{name}: depth is {depth.shape[1]}x{depth.shape[0]}, its CameraInfo "
+                f"{dcam.width}x{dcam.height}"
+            )
+        # CameraInfo K puts pixel centres at integer coordinates (OpenCV)
+        return register_depth(depth, dcam, self.native, T, pixel_centre=0.0)
+
     def _frame(self, i: int, slot: dict) -> Frame | None:
         item = self.items[i]
         name = f"{self.path} frame {i} (t={item.t:.6f})"
@@ -457,6 +623,8 @@ class McapSource:
             ddt, dmsg = slot["depth"]
             rgb = M.decode_color(cmsg, cdt, f"{name} {self.color_topic}")
             depth = M.decode_depth(dmsg, ddt, f"{name} {self.depth_topic}", self.cfg.depth_scale)
+            if self._registration is not None:
+                depth = self._register(depth, name)
             raw = RawFrame(rgb, depth, item.t, name=name)
             if item.pose is not None:
                 raw.pose = item.pose
