@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -171,3 +172,81 @@ def test_extension_pass_keeps_a_same_label_neighbour_apart() -> None:
     a = associate(m, np.array([[0.0, 1.0, 0.0]]), img, feats, visible_pixels=10,
                   extend_overlap=0.5, extend_sim=0.9)  # fmt: skip
     assert a.new == [0] and a.matches == {}
+
+
+def test_two_detections_on_one_object_take_it_once() -> None:
+    img, feats = two_object_view()
+    # object 7 (columns 15..29) detected in two pieces, each with 7's feature: the top half and the
+    # bottom half. IoU 150/300 each: s = 0.5 * 0.5 + 0.5 * 1.0 = 0.75 for both
+    top = np.zeros((20, 30), bool)
+    top[:10, 15:] = True
+    bottom = np.zeros((20, 30), bool)
+    bottom[10:, 15:] = True
+    f = np.array([[0.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
+    for extend in (0.0, 0.5):
+        a = associate(np.stack([top, bottom]), f, img, feats, visible_pixels=10,
+                      extend_overlap=extend, extend_sim=0.9)  # fmt: skip
+        # the paper's pass: the tie goes to the lower index; the extension pass (overlap 150 /
+        # min(150, 300) = 1.0) must not give the taken object the second piece
+        assert a.matches == {0: 7} and a.new == [1] and a.extended == []
+
+
+def test_extension_pass_is_one_to_one() -> None:
+    img, feats = two_object_view()
+    # object 9 (5 rendered pixels, not visible) under two detections: both overlap it fully
+    # (5 / min(area, 5) = 1.0); the larger mask (lower IoU) comes first in the input
+    big = np.zeros((20, 30), bool)
+    big[:6, 10:15] = True
+    small = np.zeros((20, 30), bool)
+    small[:2, 10:15] = True
+    f = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    a = associate(np.stack([big, small]), f, img, feats, visible_pixels=10, extend_overlap=0.5,
+                  extend_sim=0.9)  # fmt: skip
+    assert a.matches == {0: 9} and a.extended == [0] and a.new == [1]
+    # the pure function on its own: a taken object is no candidate
+    from gsg_core.mapping.association import extension_matches
+
+    masks = np.stack([big, small])
+    assert extension_matches(masks, f, img, feats, [0, 1], 0.5, 0.9) == {0: 9}
+    assert extension_matches(masks, f, img, feats, [0, 1], 0.5, 0.9, taken={9}) == {}
+    # by overlap, not by input order: a mask with 2 of 9's 5 pixels (overlap 2 / min(27, 5) = 0.4)
+    # before one with all 5 (overlap 1.0)
+    part = np.zeros((20, 30), bool)
+    part[0, 10:12] = True
+    part[1:6, 10:15] = True
+    assert extension_matches(np.stack([part, small]), f, img, feats, [0, 1], 0.3, 0.9) == {1: 9}
+    assert extension_matches(np.stack([part, small]), f, img, feats, [0], 0.3, 0.9) == {0: 9}
+
+def test_map_frame_fuses_one_detection_per_object() -> None:
+    """map_frame: an object detected in two pieces in one frame takes one of them (one
+    observation); the other piece adds no geometry and is dropped, no duplicate object."""
+    import mapping_scene as ms
+
+    from gsg_core.config import pick_renderer
+    from gsg_core.mapping.mapper import Mapper, MappingConfig
+    from gsg_core.mapping.masks import MaskCleanConfig
+    from gsg_core.registry import default_registry
+
+    reg = default_registry()
+    spec = reg.get("renderer", pick_renderer(reg))
+    renderer = spec.factory(spec.config_cls())
+    f = ms.frames(1, 48, 36)[0]
+    dets = ms.OracleDetector()(f)
+    cfg = MappingConfig(masks=MaskCleanConfig(min_mask_area=4, min_fragment_area=2), subsample=1,
+                        iterations=2, iterations_first=10)  # fmt: skip
+    for visible_pixels in (20, 10_000):  # the paper's pass, or the extension pass alone
+        m = Mapper(replace(cfg, visible_pixels=visible_pixels), renderer)
+        m.map_frame(f, dets, f.pose)
+        assert len(m.state.objects) == 2
+        cube = next(o for o in m.state.objects if o.label == "cube")
+        d = next(d for d in dets if d.label == "cube")
+        ys, xs = np.nonzero(d.mask)
+        mid = int(np.median(xs))
+        left, right = d.mask.copy(), d.mask.copy()
+        left[:, mid:] = False
+        right[:, :mid] = False
+        pieces = [Detection(d.box, "cube", 1.0, mask=m_, feature=d.feature) for m_ in (left, right)]
+        rep = m.map_frame(f, pieces, f.pose)
+        assert rep.n_matched == 1, visible_pixels
+        assert cube.n_obs == 2 and len(m.state.objects) == 2, visible_pixels
+

@@ -611,3 +611,164 @@ def test_a_deleted_object_is_reported_where_the_loaded_map_had_it():
     state = MapState(g, _table({3: "sofa", 4: "lamp"}))
     gone = ChangeDetector(UpdateConfig(), renderer=None)._delete([3], 7, 0.7, state, None)
     assert gone[0].center == pytest.approx([0.3, 0.0, 0.5], abs=1e-6)
+
+
+# ---------------------------------------------------------------------------------------------
+# a move shorter than the object's own size noise is no move
+
+
+def test_move_threshold_is_a_floor_or_a_fraction_of_the_size():
+    from gsg_core.dynamic.changes import is_a_move, move_threshold
+
+    cfg = UpdateConfig(min_move_distance=0.05, min_move_fraction=0.1)
+    assert move_threshold(np.array([0.4, 0.4, 0.45]), cfg) == pytest.approx(0.05)  # a stool
+    assert move_threshold(np.array([2.0, 0.9, 0.8]), cfg) == pytest.approx(0.2)  # a sofa
+    assert move_threshold(None, cfg) == pytest.approx(0.05)
+    f = np.array([1.0, 0.0])
+    stool = Disappearance(3, "stool", np.zeros(3), f, 5, 0.5, size=np.array([0.4, 0.4, 0.45]))
+    for dx, moved in ((0.026, False), (0.049, False), (0.051, True), (0.3, True)):
+        a = Appearance(9, "stool", np.array([dx, 0.0, 0.0]), f, 6, 0.6)
+        assert is_a_move(stool, a, cfg) is moved, dx
+    sofa = Disappearance(4, "sofa", np.zeros(3), f, 5, 0.5, size=np.array([2.0, 0.9, 0.8]))
+    assert not is_a_move(sofa, Appearance(9, "sofa", np.array([0.15, 0, 0]), f, 6, 0.6), cfg)
+    assert is_a_move(sofa, Appearance(9, "sofa", np.array([0.25, 0, 0]), f, 6, 0.6), cfg)
+
+
+@pytest.mark.parametrize("frozen", [True, False])
+def test_an_object_back_where_it_was_keeps_its_id_and_gaussians(frozen):
+    """An update deleted stool 3 (its 10 loaded Gaussians) and mapped it again 2.6 cm away as
+    object 9: no event; stool 3 gets its own Gaussians and table entry back, 9 is dropped. A cup
+    that went 0.5 m is still 'moved'. ``frozen``: the stool's rows came from the loaded map (an
+    update) or not (within one run)."""
+    from gsg_core.dynamic.changes import ChangeDetector
+
+    g = _gaussians_at({3: (0.0, 0.0, 0.5), 4: (2.0, 0.0, 0.5), 5: (1.0, 1.0, 0.5)})
+    table = _table({3: "stool", 4: "lamp", 5: "cup"})
+    table[3].category = "Standalone"
+    state = MapState(g, table, frozen_rows=30 if frozen else 0)
+    stool_rows = g.select(g.object_ids == 3)
+    cfg = UpdateConfig(min_object_gaussians=5)
+    gone = ChangeDetector(cfg, renderer=None)._delete([3, 5], 7, 0.7, state, None)
+    assert [d.object_id for d in gone] == [3, 5] and gone[0].rows_frozen is frozen
+    assert state.frozen_rows == (10 if frozen else 0)
+    # the mapping after the deletion made objects 9 (the stool again) and 10 (the cup elsewhere)
+    state.gaussians = state.gaussians.cat(_gaussians_at({9: (0.026, 0.0, 0.5),
+                                                         10: (1.0, 1.5, 0.5)}))  # fmt: skip
+    for oid, label in ((9, "stool"), (10, "cup")):
+        state.objects.objects[oid] = MapObject(oid, np.array([1.0, 0.0], np.float32), 3,
+                                               Counter({label: 3}))  # fmt: skip
+    new = [Appearance(9, "stool", np.array([0.026, 0.0, 0.5]), np.array([1.0, 0.0]), 9, 0.9,
+                      np.full(3, 0.1)),
+           Appearance(10, "cup", np.array([1.0, 1.5, 0.5]), np.array([1.0, 0.0]), 9, 0.9,
+                      np.full(3, 0.1))]  # fmt: skip
+    events = finalize_events(gone, new, state, cfg)
+    assert [(e.type, e.object_id) for e in events] == [("moved", 5)]
+    assert sorted(state.objects.ids()) == [3, 4, 5]
+    assert state.objects[3] is gone[0].entry and state.objects[3].category == "Standalone"
+    ids = state.gaussians.object_ids
+    assert int((ids == 9).sum()) == 0 and int((ids == 3).sum()) == 10
+    back = state.gaussians.select(ids == 3)
+    for name in ("means", "log_radii", "opacity_logits", "colors", "features"):
+        assert torch.equal(getattr(back, name), getattr(stool_rows, name))
+    if frozen:  # back among the frozen rows, after the lamp's
+        assert state.frozen_rows == 20 and torch.equal(ids[:20], torch.tensor([4] * 10 + [3] * 10))
+    else:
+        assert state.frozen_rows == 0
+
+
+# ---------------------------------------------------------------------------------------------
+# within one run
+
+
+def _ev(oid: int, verdict: str) -> ObjectEvidence:
+    return ObjectEvidence(oid, verdict)
+
+
+def test_within_one_run_the_geometry_added_during_the_evidence_becomes_a_new_object():
+    """Object 3 had 10 Gaussians at x = 0 when its evidence began ('changed'); then 10 were
+    added to it at x = 0.6 (its new place, still associated with it) with 3 more observations.
+    Deleting it measures it where it was and keeps the 10 new ones as object 5."""
+    from gsg_core.dynamic.changes import ChangeDetector
+
+    state = MapState(_gaussians_at({3: (0.0, 0.0, 0.5), 4: (2.0, 0.0, 0.5)}),
+                     _table({3: "sofa", 4: "lamp"}), keyframes=[])  # fmt: skip
+    state.objects[3].n_obs = 4
+    det = ChangeDetector(UpdateConfig(min_object_gaussians=5), renderer=None)
+    det._note_reference(_ev(3, "changed"), 10, 4, 5)
+    state.gaussians = state.gaussians.cat(_gaussians_at({3: (0.6, 0.0, 0.5)}))
+    state.objects[3].n_obs = 7
+    (d,) = det._delete([3], 6, 0.6, state, None)
+    assert d.center == pytest.approx([0.0, 0.0, 0.5], abs=1e-6) and d.kept_as == 5
+    assert len(d.rows) == 10
+    assert sorted(state.objects.ids()) == [4, 5] and state.objects[5].n_obs == 3
+    ids = state.gaussians.object_ids
+    assert torch.allclose(state.gaussians.means[ids == 5].mean(0), torch.tensor([0.6, 0.0, 0.5]))
+    # an object still mapped where it stands is not gone: its evidence starts again
+    state = MapState(_gaussians_at({3: (0.0, 0.0, 0.5)}), _table({3: "box"}))
+    det = ChangeDetector(UpdateConfig(min_object_gaussians=5), renderer=None)
+    det._note_reference(_ev(3, "changed"), 10, 1, 5)
+    more = _gaussians_at({3: (0.0, 0.0, 0.5)})
+    more.means[:, 2] += 0.01
+    state.gaussians = state.gaussians.cat(more)
+    det.log.streak[3] = 2
+    assert det._mapped_where_it_was(3, state, 6)
+    # the evidence starts again from this frame's vote, on all 20 Gaussians
+    assert det.log.streak[3] == 1 and det._reference[3] == (20, 1) and det._streak_start[3] == 6
+    state.gaussians = state.gaussians.cat(_gaussians_at({3: (0.6, 0.0, 0.5)}))
+    assert not det._mapped_where_it_was(3, state, 7)  # its new Gaussians lie elsewhere
+
+
+def test_views_from_before_a_change_that_see_its_place_are_dropped():
+    from gsg_core.dynamic.changes import drop_views_before, sees_points
+    from gsg_core.geometry import look_at_np
+    from gsg_core.mapping.keyframes import Keyframe
+
+    cam = ds.CAMERA
+    at_box = look_at_np(np.array([0.0, -1.0, 1.0]), np.array([0.0, 1.0, 0.5]))
+    away = look_at_np(np.array([0.0, -1.0, 1.0]), np.array([0.0, -3.0, 0.5]))
+    pts = np.array([[0.0, 1.0, 0.5], [0.1, 1.0, 0.6]])
+    assert sees_points(at_box, cam, pts) and not sees_points(away, cam, pts)
+
+    def kf(i, pose):
+        z = np.zeros((cam.height, cam.width))
+        return Keyframe(i, z.astype(np.uint8)[..., None].repeat(3, -1), z.astype(np.float32),
+                        pose, z.astype(np.int32), cam)  # fmt: skip
+
+    views = [kf(0, at_box), kf(1, away), kf(7, at_box), kf(9, away)]
+    state = MapState(keyframes=views[::2], final_views=list(views))
+    drop_views_before(state, pts, 5)
+    assert [v.index for v in state.final_views] == [1, 7, 9]
+    assert [v.index for v in state.keyframes] == [7]
+
+
+def test_within_one_run_born_objects_are_not_judged_and_a_deleted_ones_place_was_seen():
+    """Born within one run: started over mapped surface where an earlier view saw through its
+    place (2), or where a deleted object stood (7). Not born: started over mapped surface where
+    the earlier view saw it (6: detected late), or on space never seen (8)."""
+    from gsg_core.dynamic.session import ChangeSession
+    from gsg_core.geometry import look_at_np
+    from gsg_core.mapping.keyframes import Keyframe
+    from gsg_core.mapping.mapper import FrameReport
+    from gsg_core.types import Camera, Frame
+
+    cam = ds.CAMERA
+    pose = look_at_np(np.array([0.0, -1.0, 0.5]), np.array([0.0, 1.0, 0.5]))
+    # the earlier view observed a surface 3 m away: through object 2 (1 m), at object 6 (3 m)
+    view = Keyframe(1, np.zeros((cam.height, cam.width, 3), np.uint8),
+                    np.full((cam.height, cam.width), 3.0, np.float32), pose,
+                    np.zeros((cam.height, cam.width), np.int32), cam)  # fmt: skip
+    g = _gaussians_at({2: (0.0, 0.0, 0.5), 6: (0.0, 2.0, 0.5), 7: (1.0, 0.02, 0.5),
+                       8: (3.0, 0.0, 0.5)})  # fmt: skip
+    state = MapState(g, _table({2: "box", 6: "vase", 7: "box", 8: "cup"}), keyframes=[view])
+    session = ChangeSession(UpdateConfig(), None, None, born="over_map")
+    session.gone.append(Disappearance(1, "box", np.array([1.0, 0.0, 0.5]), np.ones(2), 3, 0.3,
+                                      np.array([0.2, 0.2, 0.2])))  # fmt: skip
+    frame = Frame(4, 0.4, np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.float32),
+                  Camera(4.0, 4.0, 2.0, 2.0, 4, 4))  # fmt: skip
+    report = FrameReport(4, new_over_map={2: 0.9, 6: 0.9, 7: 0.0, 8: 0.1})
+    session.after_frame(state, frame, report)
+    assert session.born == {2: (4, 0.4), 7: (4, 0.4)}
+    assert not session.judged(2) and not session.judged(7) and session.judged(6)
+    assert state.keyframes == []  # it showed object 2's place empty
+    assert ChangeSession(UpdateConfig(judge_new_objects=True), None, None,
+                         born="over_map").judged(2)  # fmt: skip

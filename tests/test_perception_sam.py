@@ -81,7 +81,7 @@ def test_encoder_layout_is_read_from_the_session(tmp_path):
         assert (seg.enc_input, seg.enc_layout) == (name, layout)
 
 
-def test_preprocess_and_prompt_by_hand():
+def test_preprocess_by_hand():
     assert resize_shape(120, 160) == (768, 1024)
     assert resize_shape(480, 640) == (768, 1024)
     assert resize_shape(1, 3) == (341, 1024)  # 341.33 + 0.5 -> 341
@@ -92,10 +92,25 @@ def test_preprocess_and_prompt_by_hand():
     np.testing.assert_allclose(x[0, :, 0, 0], (np.array([255, 0, 10]) - PIXEL_MEAN) / PIXEL_STD)
     np.testing.assert_allclose(x[0, :, 1, 1], -PIXEL_MEAN / PIXEL_STD)
     assert not x[0, :, 3:, :].any() and not x[0, :, :, 4:].any()
+
+
+def test_box_prompt_is_sams_box_prompt():
+    """The tensors segment-anything's ONNX example builds for a box prompt, written out from its
+    rule: point_coords = the two corners [1,2,2], point_labels = [[2, 3]], no padding point (SAM
+    pads only prompts without a box), coordinates through ResizeLongestSide.apply_coords:
+    x * new_w / w, y * new_h / h with new = int(old * 1024 / max(h, w) + 0.5)."""
+    # 120 x 160 -> 768 x 1024: both axes scale by 6.4
     coords, labels = box_prompt(np.array([10.0, 20.0, 50.0, 60.0]), (120, 160))
-    np.testing.assert_allclose(coords, [[[64.0, 128.0], [320.0, 384.0], [0.0, 0.0]]], rtol=1e-6)
-    np.testing.assert_array_equal(labels, [[2, 3, -1]])
+    assert coords.shape == (1, 2, 2) and labels.shape == (1, 2)
     assert coords.dtype == np.float32 and labels.dtype == np.float32
+    np.testing.assert_allclose(coords, [[[64.0, 128.0], [320.0, 384.0]]], rtol=1e-6)
+    np.testing.assert_array_equal(labels, [[2.0, 3.0]])
+    # 100 x 300 -> int(341.33 + 0.5) = 341 x 1024: the axes scale differently (3.41 and 3.4133)
+    coords, _ = box_prompt(np.array([30.0, 10.0, 150.0, 90.0]), (100, 300))
+    np.testing.assert_allclose(coords, [[[102.4, 34.1], [512.0, 306.9]]], rtol=1e-5)
+    # a portrait image: the long side is the height (480 x 360 -> 1024 x 768)
+    coords, _ = box_prompt(np.array([36.0, 48.0, 360.0, 480.0]), (480, 360))
+    np.testing.assert_allclose(coords, [[[76.8, 102.4], [768.0, 1024.0]]], rtol=1e-6)
 
 
 def test_upscale_crops_the_padding():
@@ -166,7 +181,9 @@ def test_mask_choice_with_several_masks(tmp_path):
             return masks[None], iou, masks[None]
 
     enc, _ = build_sam(tmp_path, "sam")
-    dec = export_sam_decoder(ThreeMasks(), tmp_path / "three.onnx", orig_size=(100.0, 100.0))
+    dec = export_sam_decoder(ThreeMasks(), tmp_path / "three.onnx", orig_size=(100.0, 100.0),
+                             dynamic_axes={"point_coords": {1: "num_points"},
+                                           "point_labels": {1: "num_points"}})  # fmt: skip
     frame = _frame(synthetic_rgb(100, 100, (10, 10, 20, 20)))  # square: no padding
     for choice, cols, iou in [("first", slice(0, 33), 0.2), ("best_iou", slice(34, 66), 0.9)]:
         seg = SamSegmenter(SamConfig(encoder=enc, decoder=dec, mask_choice=choice))

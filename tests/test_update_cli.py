@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from gsg_core import hookimpl
@@ -128,3 +129,55 @@ def test_bench_dynamic_reports_its_numbers(tmp_path, capsys):
     assert out["unaffected_objects_changed"] == 0
     assert set(out["targets"]) >= {"total_success", "false_events_per_scene", "ate_after_m"}
     assert (tmp_path / "d" / "scene00" / "map2" / "changes.jsonl").is_file()
+    # gsg eval changes scores the same map against the same scene, written by gsg synth, alike
+    scene = ["--preset", "small", "--seed", "0", "--frames", "6", "--width", "96", "--height",
+             "72", "--disappear", "3", "--relocate", "3", "--appear", "2", "--move-assets", "1"]  # fmt: skip
+    assert main(["-q", "synth", *scene, "--out", str(tmp_path / "s1"),
+                 "--changed-out", str(tmp_path / "s2")]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert main(["eval", "changes", str(tmp_path / "d" / "scene00" / "map2"),
+                 str(tmp_path / "s2"), "--json"]) == 0  # fmt: skip
+    ev = json.loads(capsys.readouterr().out)
+    scene0 = out["per_scene"][0]
+    assert ev["changes"] == out["changes"] and ev["detected"] == out["detected"]
+    assert ev["success_rate"] == scene0["success"] == out["success_rate"]
+    assert ev["false_events"] == scene0["false_events"] == out["false_events"]
+    assert ev["relocations_split"] == out["relocations_split"]
+    assert ev["missed"] == scene0["missed"] and ev["false"] == scene0["false"]
+
+
+TWO_VISITS = ["--set", "source.preset=small", "--set", "source.seed=0", "--set", "source.frames=12",
+              "--set", "source.width=128", "--set", "source.height=96",
+              "--set", "mapping.visible_pixels=32"]  # fmt: skip
+EDITS = ["--set", "source.disappear=1", "--set", "source.relocate=1", "--set", "source.appear=1"]
+
+
+@pytest.mark.slow
+def test_within_run_matches_run_then_update(tmp_path, capsys):
+    """The two visits of one scene as one stream (``source.visit=both``,
+    ``update.detect_changes``) and as ``gsg run`` (visit before) + ``gsg update`` (visit after)
+    report the same events: a removed bowl, a relocated laptop (one 'moved' event, old id kept),
+    a new plant."""
+    from gsg_core.config import load_run_config
+    from gsg_core.evaluation.changes import match_changes
+    from gsg_core.pipeline import build_one
+
+    both, m1, m2 = tmp_path / "both", tmp_path / "m1", tmp_path / "m2"
+    assert main(["-q", "run", *TWO_VISITS, *EDITS, "--set", "source.visit=both",
+                 "--set", "update.detect_changes=true", "--out", str(both)]) == 0  # fmt: skip
+    assert main(["-q", "run", *TWO_VISITS, "--out", str(m1)]) == 0
+    assert main(["-q", "update", str(m1), *TWO_VISITS, *EDITS, "--set", "source.visit=after",
+                 "--out", str(m2)]) == 0  # fmt: skip
+    capsys.readouterr()
+    within, update = read_events(both / "changes.jsonl"), read_events(m2 / "changes.jsonl")
+    assert sorted((e["type"], e["label"]) for e in within) == sorted(
+        (e["type"], e["label"]) for e in update)
+    for a in within:  # the same places
+        b = next(e for e in update if (e["type"], e["label"]) == (a["type"], a["label"]))
+        assert np.linalg.norm(np.subtract(a["center"], b["center"])) < 0.1, (a, b)
+    cfg = load_run_config(None, [*TWO_VISITS[1::2], *EDITS[1::2], "source.visit=after"])
+    truth = build_one(cfg, "source").ground_truth().changes
+    scores = [match_changes(ev, truth).report() for ev in (within, update)]
+    assert scores[0]["detected"] == scores[1]["detected"]
+    assert scores[0]["false_events"] == scores[1]["false_events"]
+    assert scores[0]["detected"] == {"disappear": 1, "relocate": 1, "appear": 1}

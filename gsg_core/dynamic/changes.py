@@ -29,12 +29,14 @@ Per frame, with the pose refined and the map rendered at it:
    tracking glitch) therefore deletes nothing, and a single *present* vote resets the count.
 4. **Local update** (:func:`delete_objects`): the object's Gaussians and its table entry go; the
    graph node goes (see :mod:`gsg_core.graph.scene_graph`); the mapping step that follows re-associates
-   the detections against the remaining objects and starts new objects for the rest; the keyframe
-   list is cleared so that old views do not resurrect the deleted geometry.
-5. **Events** (:class:`EventStream`): "disappeared" for deletions, "appeared" for objects created
+   the detections against the remaining objects and starts new objects for the rest; views that
+   show the old state go, so that they do not resurrect the deleted geometry (an update clears
+   its keyframes; within one run, :func:`drop_stale_views`).
+5. **Events** (:func:`finalize_events`): "disappeared" for deletions, "appeared" for objects created
    during the update, and a disappearance plus an appearance of the same label with feature cosine
    at least ``moved_feature_similarity`` become one "moved" event that keeps the old id
-   (:func:`merge_moves`).
+   (:func:`merge_moves`); a pair closer than the object's own size noise is no move and no
+   event: the object is put back as it was (:func:`is_a_move`, :func:`restore_object`).
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ import torch.nn.functional as F
 from gsg_core.errors import ShapeError
 from gsg_core.gaussians import (
     Gaussians,
+    MapObject,
     ObjectTable,
     object_brightness,
     object_chroma_histogram,
@@ -63,6 +66,7 @@ from gsg_core.gaussians import (
 )
 from gsg_core.graph import scene_graph as sg
 from gsg_core.io.atomic import atomic_write_text
+from gsg_core.mapping.keyframes import Keyframe
 from gsg_core.mapping.mapper import MapState
 from gsg_core.metrics import ssim
 from gsg_core.rendering import Renderer
@@ -140,35 +144,52 @@ class UpdateConfig:
     moved_max_brightness_ratio: float = 0.0
     """... and their median brightnesses within this factor (0 = not used: 1.7 helped on the four
     benchmark scenes it was chosen on and cost one change on the six others)."""
+    min_move_distance: float = 0.05
+    """A disappearance + appearance pair (same object by label, feature and colour) whose centres
+    lie closer than max(this (metres), ``min_move_fraction`` x the largest side of the object's
+    box) is no move: the object did not change, its evidence and its new detection were noise. It
+    keeps its id and the Gaussians it had, the new ones are dropped, and no event is written
+    (:func:`is_a_move`)."""
+    min_move_fraction: float = 0.1
+    """... the part of the object's own size (largest side of its box where it was) that its
+    centre may wander between two mappings of it (a box spans the 2nd..98th percentile of its
+    Gaussians: its centre moves with what was seen of it)."""
     carried_distance: float = 0.3
     """An object that stood on an asset which moved is 'moved' with it when a new object of its
     label (and feature, colour) lies within this distance (metres) of its old centre shifted by
     the asset's displacement (:func:`merge_carried`)."""
     fragment_distance: float = 0.15
-    """gsg update: new objects of one label closer than this (m) are merged into one before the
-    events are made (a small object that never reaches delta_pix pixels restarts every frame)."""
+    """New objects (the born ones, gsg_core.dynamic.session) of one label closer than this (m) are
+    merged into one before the events are made (a small object that never reaches delta_pix
+    pixels restarts every frame)."""
     fragment_gap: float = 0.05
-    """gsg update: ... and new objects of one label whose boxes are less than this apart (m;
-    0 = not used): a large object can be started twice, from two ends."""
+    """... and new objects of one label whose boxes are less than this apart (m; 0 = not used): a
+    large object can be started twice, from two ends."""
     appeared_over_map: float = 0.5
-    """gsg run with detect_changes: a new object counts as appeared when the map already rendered
-    a surface (silhouette >= 0.5) over at least this fraction of its first mask; otherwise it is
-    only first seen."""
+    """gsg run with detect_changes: a new object counts as born (it may be reported as appeared)
+    when the map already rendered a surface (silhouette >= 0.5) over at least this fraction of its
+    first mask and an earlier view saw through its place (this fraction of the Gaussians that view
+    sees lie in front of the surface it observed); see gsg_core.dynamic.session for the other
+    ways. Otherwise it is only first seen."""
     min_appeared_observations: int = 2
     """A new object is reported as 'appeared' only when seen in at least this many frames."""
     judge_new_objects: bool = False
-    """gsg update: also judge objects created during the update (default: only the loaded map's)."""
+    """Also judge the born objects (gsg update: those it started; within one run: see
+    gsg_core.dynamic.session). Default: only the others (an update: the loaded map's)."""
     keep_old_keyframes: bool = False
     """gsg update: start from the loaded map's keyframes (default: the new visit's only)."""
     depth_error_factor: float = 10.0
-    """gsg update: the mapper's densification factor for new geometry in front (the paper's 50
-    suits a first visit; on a second visit the background behind a new object is already mapped,
-    so 50 x the median depth error would leave most new objects without Gaussians)."""
+    """gsg update, and gsg run with detect_changes: the mapper's densification factor for new
+    geometry in front (the paper's 50 suits a first visit; on a second visit the background behind
+    a new object is already mapped, so 50 x the median depth error would leave most new objects
+    without Gaussians)."""
     keep_new_geometry: bool = True
-    """gsg update: deleting a loaded object keeps the Gaussians this update added to it (at least
-    ``min_object_gaussians``) as a new object of its label (gsg): they were seeded from detections
-    associated with it, i.e. where it is seen now (a moved sofa is associated with its old self
-    until the evidence deletes it), and deleting them leaves the last frames to map it again."""
+    """Deleting an object keeps the Gaussians it gained during its evidence (gsg update: those the
+    update added to a loaded object; within one run: those added since its last 'present' vote,
+    see ``ChangeDetector._reference``), at least ``min_object_gaussians``, as a new object of its
+    label (gsg): they were seeded from detections associated with it, i.e. where it is seen now (a
+    moved sofa is associated with its old self until the evidence deletes it), and deleting them
+    leaves the last frames to map it again."""
     asset_children: Literal["reparent", "delete"] = "reparent"
     """Deleting an Asset: re-parent children still in the map by the support rule, or delete them."""
 
@@ -186,7 +207,8 @@ class UpdateConfig:
         for name in ("mask_erosion", "occlusion_tolerance", "min_pixels", "depth_tolerance",
                      "depth_tolerance_rel", "vacated_erosion", "min_judged_gaussians",
                      "min_object_gaussians", "moved_max_chroma", "carried_distance",
-                     "fragment_distance", "fragment_gap", "min_appeared_observations"):  # fmt: skip
+                     "fragment_distance", "fragment_gap", "min_appeared_observations",
+                     "min_move_distance", "min_move_fraction"):  # fmt: skip
             if not getattr(self, name) >= 0 or not math.isfinite(getattr(self, name)):
                 raise ConfigError(f"update.{name} must be >= 0, got {getattr(self, name)}")
         ratio = self.moved_max_brightness_ratio
@@ -395,6 +417,62 @@ def relabel_object(gaussians: Gaussians, objects: ObjectTable, new_id: int, old_
     objects.objects[old_id] = obj
 
 
+def sees_points(pose: np.ndarray, camera: Camera, points: np.ndarray) -> bool:
+    """Whether any of ``points`` [M,3] (world, metres) lies in front of a camera at ``pose``
+    ([4,4] camera-to-world) and projects into its image (occlusion not considered)."""
+    pose = np.asarray(pose, dtype=np.float64)
+    pc = (np.asarray(points, dtype=np.float64) - pose[:3, 3]) @ pose[:3, :3]
+    pc = pc[pc[:, 2] > 1e-3]
+    u = camera.fx * pc[:, 0] / pc[:, 2] + camera.cx
+    v = camera.fy * pc[:, 1] / pc[:, 2] + camera.cy
+    return bool(np.any((u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)))
+
+
+def depths_seen(view: Keyframe, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(depth of each point, depth the view observed at its pixel), [K] each, for the ``points``
+    [M,3] (world) that project into ``view``'s image in front of it, where it observed a depth."""
+    pose = np.asarray(view.pose, dtype=np.float64)
+    pc = (np.asarray(points, dtype=np.float64) - pose[:3, 3]) @ pose[:3, :3]
+    pc = pc[pc[:, 2] > 1e-3]
+    c = view.camera
+    u = np.floor(c.fx * pc[:, 0] / pc[:, 2] + c.cx).astype(np.int64)
+    v = np.floor(c.fy * pc[:, 1] / pc[:, 2] + c.cy).astype(np.int64)
+    inside = (u >= 0) & (u < c.width) & (v >= 0) & (v < c.height)
+    z_obs = np.asarray(view.depth, dtype=np.float64)[v[inside], u[inside]]
+    valid = z_obs > 0
+    return pc[inside, 2][valid], z_obs[valid]
+
+
+def drop_views_before(state: MapState, points: np.ndarray | None, before: int) -> None:
+    """Within one run: drop the keyframes and final-pass views taken before frame ``before``
+    that see any of ``points`` [M,3] (None: every view before it). A view from before a change
+    that sees the changed place shows the room as it was there: kept, it would make the
+    optimiser rebuild what went or erase what came."""
+
+    def stale(v: object) -> bool:
+        if not isinstance(v, Keyframe):
+            return True
+        return v.index < before and (points is None or sees_points(v.pose, v.camera, points))
+
+    state.keyframes = [v for v in state.keyframes if not stale(v)]
+    state.final_views = [v for v in state.final_views if not stale(v)]
+
+
+def drop_stale_views(state: MapState, gone: list[Disappearance], starts: dict[int, int]) -> None:
+    """Within one run, after deleting the objects ``gone``: :func:`drop_views_before` the frame
+    where each one's evidence began (``starts``) for where it was (``Disappearance.rows``); in
+    the views that stay, the target instance image gets the id its kept geometry got
+    (``kept_as``; else background) instead of the deleted id."""
+    for d in gone:
+        pts = d.rows.means.detach().cpu().numpy() if d.rows is not None else None
+        drop_views_before(state, pts, starts.get(d.object_id, 0))
+    for v in {id(v): v for v in state.keyframes + state.final_views}.values():
+        for d in gone:
+            hit = v.object_ids == d.object_id
+            if hit.any():
+                v.object_ids = np.where(hit, d.kept_as or 0, v.object_ids).astype(v.object_ids.dtype)
+
+
 # ---------------------------------------------------------------------------------------------
 # events
 
@@ -455,6 +533,16 @@ class Disappearance(ObjectChange):
 
     children: tuple[int, ...] = ()
     """Ids of the objects that stood on it in the scene graph when it was deleted."""
+    rows: Gaussians | None = None
+    """Its Gaussians where it was (those its centre is measured on), kept to put it back when its
+    move turns out to be none (:func:`is_a_move`)."""
+    rows_frozen: bool = False
+    """``rows`` lay in the state's frozen rows (the loaded map of an update)."""
+    entry: MapObject | None = None
+    """Its table entry when it was deleted."""
+    kept_as: int | None = None
+    """Id of the new object made from the Gaussians it gained during the evidence
+    (``keep_new_geometry``), if any."""
 
 
 @dataclass
@@ -467,10 +555,12 @@ def collect_appearances(
     objects: ObjectTable,
     born: dict[int, tuple[int, float]],
     cfg: UpdateConfig,
+    colours: dict[int, dict] | None = None,
 ) -> list[Appearance]:
     """Appearances of the objects in ``born`` (id -> (frame, timestamp) of their first frame) that
     are still in the map, seen in at least ``min_appeared_observations`` frames and holding at
-    least ``min_object_gaussians`` Gaussians (smaller ones are fragments or noise)."""
+    least ``min_object_gaussians`` Gaussians (smaller ones are fragments or noise). ``colours``:
+    id -> :func:`colour_fields` measured earlier, used instead of the map's where given."""
     out = []
     for oid, (fi, ts) in sorted(born.items()):
         if oid not in objects:
@@ -478,8 +568,9 @@ def collect_appearances(
         o = objects[oid]
         center, lo, hi, cnt = object_extents(gaussians, oid)
         if o.n_obs >= cfg.min_appeared_observations and cnt >= cfg.min_object_gaussians:
+            col = (colours or {}).get(oid) or colour_fields(gaussians, oid)
             out.append(Appearance(oid, o.label, center, o.feature.copy(), fi, ts, hi - lo,
-                                  **colour_fields(gaussians, oid)))  # fmt: skip
+                                  **col))  # fmt: skip
     return out
 
 
@@ -607,6 +698,44 @@ def _colour_limits(cfg: UpdateConfig) -> tuple[float, float, float]:
     return cfg.moved_max_chroma, cfg.moved_max_histogram, cfg.moved_max_brightness_ratio
 
 
+def move_threshold(size: np.ndarray | None, cfg: UpdateConfig) -> float:
+    """The shortest move (metres) of an object whose box has extent ``size`` [3]:
+    max(``min_move_distance``, ``min_move_fraction`` x its largest side)."""
+    side = float(np.max(size)) if size is not None and np.all(np.isfinite(size)) else 0.0
+    return max(cfg.min_move_distance, cfg.min_move_fraction * side)
+
+
+def is_a_move(g: ObjectChange, a: ObjectChange, cfg: UpdateConfig) -> bool:
+    """Whether a paired disappearance ``g`` and appearance ``a`` moved: their centres lie at least
+    :func:`move_threshold` of ``g``'s box apart."""
+    dist = float(np.linalg.norm(np.asarray(a.center) - np.asarray(g.center)))
+    return dist >= move_threshold(g.size, cfg)
+
+
+def restore_object(state: MapState, g: Disappearance, new_id: int) -> None:
+    """Undo a deletion that was no change: object ``g.object_id`` gets back its table entry and the
+    Gaussians it had (``g.rows``; into the frozen rows when they came from there), and the new
+    object ``new_id`` that took its place is dropped. Without kept rows, the new object takes the
+    old id (:func:`relabel_object`)."""
+    if g.rows is None or len(g.rows) == 0 or g.entry is None:
+        relabel_object(state.gaussians, state.objects, new_id, g.object_id)
+        return
+    if g.object_id in state.objects:
+        raise ShapeError(f"restore_object: id {g.object_id} is still in the map")
+    delete_from_state(state, [new_id])
+    rows = g.rows
+    if g.rows_frozen:
+        k = state.frozen_rows
+        head = state.gaussians.select(torch.arange(k))
+        tail = state.gaussians.select(torch.arange(k, len(state.gaussians)))
+        state.gaussians = head.cat(rows).cat(tail)
+        state.frozen_rows += len(rows)
+    else:
+        state.gaussians = state.gaussians.cat(rows)
+    g.entry.id = g.object_id
+    state.objects.objects[g.object_id] = g.entry
+
+
 def merge_carried(
     gone: list[Disappearance],
     new: list[Appearance],
@@ -631,6 +760,7 @@ def merge_carried(
     """
     asset_pairs, _, _ = merge_moves([g for g in gone if g.children], new,
                                     cfg.moved_feature_similarity, *_colour_limits(cfg))  # fmt: skip
+    asset_pairs = [(g, a) for g, a in asset_pairs if is_a_move(g, a, cfg)]
     pairs = list(asset_pairs)
     used = {id(x) for p in asset_pairs for x in p}
     gone_by_id = {g.object_id: g for g in gone}
@@ -692,11 +822,16 @@ def finalize_events(
         delete_from_state(state, stale)
     pairs, lone_gone, lone_new = merge_moves(gone, new, cfg.moved_feature_similarity,
                                              *_colour_limits(cfg))  # fmt: skip
-    gaussians, objects = state.gaussians, state.objects
     events: list[ChangeEvent] = []
     for g, a in carried + pairs:
-        relabel_object(gaussians, objects, a.object_id, g.object_id)
-        center, _, _, _ = object_extents(gaussians, g.object_id)
+        if not is_a_move(g, a, cfg):
+            restore_object(state, g, a.object_id)
+            log.info("object %d (%s): came back %.3f m from where it was: no change",
+                     g.object_id, g.label,
+                     float(np.linalg.norm(np.asarray(a.center) - np.asarray(g.center))))  # fmt: skip
+            continue
+        relabel_object(state.gaussians, state.objects, a.object_id, g.object_id)
+        center, _, _, _ = object_extents(state.gaussians, g.object_id)
         later = g if g.frame >= a.frame else a
         events.append(
             ChangeEvent(
@@ -806,6 +941,15 @@ class ChangeDetector:
         self.log = EvidenceLog(cfg.evidence_frames)
         self._first_obs: dict[int, int] | None = None
         """n_obs of each object when this detector first saw the state (the loaded map's)."""
+        self._reference: dict[int, tuple[int, int]] = {}
+        """Object id -> (its Gaussians, its n_obs) once the frame of its last 'present' vote was
+        mapped, or at its first 'changed' vote when it never had one: within one run (no frozen
+        rows) its Gaussians up to then are where it was, those added since are where it is seen
+        now (its detections are still associated with it until the evidence deletes it)."""
+        self._present: list[int] = []
+        """Objects that voted 'present' in the last step (their reference is taken at the next)."""
+        self._streak_start: dict[int, int] = {}
+        """Object id -> frame of the first 'changed' vote since its last 'present' one."""
 
     def step(
         self,
@@ -836,6 +980,10 @@ class ChangeDetector:
             full = self.renderer.render(g, camera, P, outputs=frozenset({"depth", "silhouette"}))
             fracs = frustum_fractions(full.in_frustum, g.object_ids)
             counts = torch.bincount(g.object_ids.clamp_min(0), minlength=1)
+            for oid in self._present:  # mapped since their 'present' vote
+                if oid in state.objects and oid < len(counts):
+                    self._reference[oid] = (int(counts[oid]), state.objects[oid].n_obs)
+            self._present = []
             confirmed: list[int] = []
             for oid, frac in sorted(fracs.items()):
                 if oid not in state.objects or frac <= cfg.frustum_fraction:
@@ -863,8 +1011,12 @@ class ChangeDetector:
                     cfg,
                 )
                 out.evidence.append(ev)
+                self._note_reference(ev, int(counts[oid]), state.objects[oid].n_obs, frame_index)
                 if self.log.add(frame_index, ev):
                     confirmed.append(oid)
+        if state.frozen_rows == 0:
+            confirmed = [oid for oid in confirmed
+                         if not self._mapped_where_it_was(oid, state, frame_index)]  # fmt: skip
         if confirmed:
             before = state.frozen_rows
             out.deleted = self._delete(confirmed, frame_index, timestamp, state, graph)
@@ -890,20 +1042,25 @@ class ChangeDetector:
                 removed = sg.remove_object(graph, oid, self.graph_cfg, keep_children=keep)
                 extra += [r for r in removed if r != oid and r not in ids]
             ids += extra
-        gone = []
-        # where an object was is where the loaded map had it: Gaussians this run added to it may
-        # already lie at its new place (a sofa moved half its length along the wall is still
-        # associated with its old self until the evidence deletes it)
+        # where an object was is where the loaded map had it (within one run: its Gaussians up to
+        # its reference, ``_reference``): Gaussians this run added to it may already lie at its new place (a
+        # sofa moved half its length along the wall is still associated with its old self until
+        # the evidence deletes it)
         in_loaded = frozen_rows_of(state.gaussians, ids, frozen_rows)
-        old_rows = state.gaussians.select(in_loaded.nonzero()[:, 0])
+        added = {oid: self._added_rows(oid, state, frozen_rows) for oid in ids
+                 if oid in state.objects}  # fmt: skip
+        gone = []
         for oid in ids:
             if oid not in state.objects:
                 continue
             o = state.objects[oid]
+            own = state.gaussians.object_ids == oid
+            old = own & ~added[oid][0] if added[oid] is not None else own
             g_old = state.gaussians
-            if int((old_rows.object_ids == oid).sum()) >= self.cfg.min_judged_gaussians:
-                g_old = old_rows
+            if int(old.sum()) >= self.cfg.min_judged_gaussians:
+                g_old = state.gaussians.select(old)
             center, lo, hi, _ = object_extents(g_old, oid)
+            rows = g_old.select(g_old.object_ids == oid)
             gone.append(
                 Disappearance(
                     oid,
@@ -915,32 +1072,95 @@ class ChangeDetector:
                     hi - lo,
                     children=kids_of.get(oid, ()),
                     **colour_fields(g_old, oid),
+                    rows=rows,
+                    rows_frozen=g_old is not state.gaussians and frozen_rows > 0,
+                    entry=o,
                 )  # fmt: skip
             )
             self.log.forget(oid)
-        if self.cfg.keep_new_geometry and frozen_rows > 0:
-            for oid in ids:
-                self._split_new_rows(oid, state, frozen_rows)
+            self._reference.pop(oid, None)
+        if self.cfg.keep_new_geometry:
+            for d in gone:
+                if added.get(d.object_id) is not None:
+                    d.kept_as = self._split_added(d.object_id, state, *added[d.object_id])
         state.gaussians = delete_objects(state.gaussians, state.objects, ids)
         state.frozen_rows -= int(in_loaded.sum())
-        state.keyframes.clear()  # old views must not resurrect the deleted geometry
-        state.final_views.clear()
+        # old views must not resurrect the deleted geometry
+        if frozen_rows > 0:  # an update: its views since the load
+            state.keyframes.clear()
+            state.final_views.clear()
+        else:
+            starts = {d.object_id: self._streak_start.pop(d.object_id, frame_index) for d in gone}
+            drop_stale_views(state, gone, starts)
         return gone
 
-    def _split_new_rows(self, oid: int, state: MapState, frozen_rows: int) -> None:
-        """``keep_new_geometry``: the rows after ``frozen_rows`` of object ``oid`` become a new
-        object (same label and feature; its observations are those ``oid`` gained since the
-        detector started), unless there are fewer than ``min_object_gaussians`` of them."""
-        if oid not in state.objects:
-            return
+    def _note_reference(self, ev: ObjectEvidence, n_gaussians: int, n_obs: int,
+                        frame_index: int) -> None:  # fmt: skip
+        """Record the object's size for ``_reference`` (after a 'present' vote at the next step,
+        once the frame was mapped; at a 'changed' vote when none is recorded) and the start of
+        its 'changed' streak."""
+        if ev.verdict == "present":
+            self._present.append(ev.object_id)
+            self._streak_start.pop(ev.object_id, None)
+        elif ev.verdict == "changed":
+            self._reference.setdefault(ev.object_id, (n_gaussians, n_obs))
+            self._streak_start.setdefault(ev.object_id, frame_index)
+
+    def _mapped_where_it_was(self, oid: int, state: MapState, frame_index: int) -> bool:
+        """Within one run: whether object ``oid``, confirmed changed, went on being mapped where
+        it stood while its evidence grew: at least ``min_object_gaussians`` Gaussians were added
+        to it, and its box with them is centred less than :func:`move_threshold` from where its
+        box was before them. Its own detections contradict the earlier votes (an object still
+        being built, judged from a side the map had not seen yet): it is kept, and its evidence
+        starts again from this frame's vote, cast on its whole geometry."""
+        added = self._added_rows(oid, state, 0)
+        if added is None or int(added[0].sum()) < max(self.cfg.min_object_gaussians, 1):
+            return False
+        g = state.gaussians
+        old = (g.object_ids == oid) & ~added[0]
+        if int(old.sum()) < self.cfg.min_judged_gaussians:
+            return False
+        c_old, lo, hi, _ = object_extents(g.select(old), oid)
+        c_new = object_extents(g, oid)[0]
+        if float(np.linalg.norm(c_new - c_old)) >= move_threshold(hi - lo, self.cfg):
+            return False
+        log.debug("object %d: confirmed changed, but mapped where it stood since: kept", oid)
+        self.log.streak[oid] = 1
+        self._reference[oid] = (int((g.object_ids == oid).sum()), state.objects[oid].n_obs)
+        self._streak_start[oid] = frame_index
+        return True
+
+    def _added_rows(self, oid: int, state: MapState,
+                    frozen_rows: int) -> tuple[torch.Tensor, int] | None:  # fmt: skip
+        """([N] bool rows, n_obs before them) of the Gaussians object ``oid`` gained during the
+        evidence: in an update, its rows after ``frozen_rows`` (the loaded map's) and the
+        observations since this detector started; within one run, its rows beyond the first
+        ones it had at its reference (``_reference``; rows keep their order: deletions and
+        pruning keep it, new Gaussians are appended) and the observations since. None within one
+        run for an object with no reference (an asset's child deleted with it)."""
         rows = state.gaussians.object_ids == oid
-        rows[:frozen_rows] = False
+        o = state.objects[oid]
+        if frozen_rows > 0:
+            rows[:frozen_rows] = False
+            return rows, (self._first_obs or {}).get(oid, o.n_obs)
+        ref = self._reference.get(oid)
+        if ref is None:
+            return None
+        rows[rows.nonzero()[: ref[0], 0]] = False
+        return rows, ref[1]
+
+    def _split_added(self, oid: int, state: MapState, rows: torch.Tensor,
+                     first_obs: int) -> int | None:  # fmt: skip
+        """``keep_new_geometry``: the Gaussians ``rows`` that object ``oid`` gained during the
+        evidence become a new object (same label and feature; the observations it gained since
+        ``first_obs``), unless there are fewer than ``min_object_gaussians`` of them. Returns the
+        new object's id."""
         if int(rows.sum()) < max(self.cfg.min_object_gaussians, 1):
-            return
+            return None
         o = state.objects[oid]
         new = state.objects.new_object(o.feature.copy(), o.label)
-        first = (self._first_obs or {}).get(oid, o.n_obs)
-        new.n_obs = max(1, o.n_obs - first)
+        new.n_obs = max(1, o.n_obs - first_obs)
         state.gaussians.object_ids[rows] = new.id
-        log.debug("object %d: %d Gaussians added this run kept as object %d", oid,
+        log.debug("object %d: %d Gaussians added during the evidence kept as object %d", oid,
                   int(rows.sum()), new.id)  # fmt: skip
+        return new.id

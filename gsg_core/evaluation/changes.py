@@ -9,13 +9,19 @@ within ``max_distance`` metres of where the change happened:
 - ``appear``     <- an "appeared" event whose centre is near ``after_center``.
 
 Matching is one-to-one and greedy by distance. Events that match no true change are false events.
-A relocation reported as a separate disappearance and appearance (not merged into "moved") does
-not count as detected; the two events are counted under ``relocate_split`` instead of as false.
+A relocation is detected only by a "moved" event: the map makes one from a disappearance and an
+appearance of one label (gsg_core.dynamic.changes.merge_moves). A relocation left as a separate
+disappearance and appearance of its label does not count as detected; the two events are
+counted under ``relocate_split`` instead of as false.
+
+``gsg bench dynamic`` (per scene) and ``gsg eval changes`` (one map against a scene's
+``gt/changes.json``) both score with :func:`match_changes` and report :meth:`ChangeMatch.report`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -50,6 +56,16 @@ class ChangeMatch:
         self.relocate_split += other.relocate_split
         self.missed += other.missed
         self.false += other.false
+
+    def report(self) -> dict:
+        """The scores as plain data: true changes and detections per type, success rates, false
+        events, split relocations, and the missed changes and false events themselves."""
+        return {
+            "changes": dict(self.total), "changes_total": sum(self.total.values()),
+            "detected": dict(self.detected), "success_rate": self.rates(),
+            "false_events": self.false_events, "relocations_split": self.relocate_split,
+            "missed": list(self.missed), "false": list(self.false),
+        }  # fmt: skip
 
     def rates(self) -> dict[str, float | None]:
         out: dict[str, float | None] = {
@@ -126,3 +142,45 @@ def match_changes(
             res.false_events += 1
             res.false.append({k: e.get(k) for k in ("type", "label", "object_id", "center")})
     return res
+
+
+EVENT_TYPES = tuple(GT_TO_EVENT.values())
+
+
+def read_map_events(path: str | Path) -> list[dict]:
+    """The events of a ``changes.jsonl``, checked: each line an object with ``type`` (one of
+    :data:`EVENT_TYPES`), ``label``, and ``center`` (and, for 'moved', ``previous_center``) of 3
+    numbers. Errors name the file and line."""
+    from gsg_core.dynamic.changes import read_events
+    from gsg_core.errors import MapFormatError
+
+    path = Path(path)
+    if not path.is_file():
+        raise MapFormatError(f"{path}: file not found (only gsg update, or gsg run with "
+                             "update.detect_changes, writes change events)")  # fmt: skip
+    events = read_events(path)
+    for n, e in enumerate(events, 1):
+        where = f"{path}: event {n}"
+        if not isinstance(e, dict):
+            raise MapFormatError(f"{where}: expected a JSON object, got {type(e).__name__}")
+        if e.get("type") not in EVENT_TYPES:
+            raise MapFormatError(f"{where}: key 'type' must be one of {EVENT_TYPES}, "
+                                 f"got {e.get('type')!r}")  # fmt: skip
+        if not isinstance(e.get("label"), str):
+            raise MapFormatError(f"{where}: key 'label' must be a string")
+        keys = ("center", "previous_center") if e["type"] == "moved" else ("center",)
+        for key in keys:
+            v = e.get(key)
+            if not (isinstance(v, list) and len(v) == 3
+                    and all(isinstance(x, (int, float)) for x in v)):  # fmt: skip
+                raise MapFormatError(f"{where}: key '{key}' must be 3 numbers, got {v!r}")
+    return events
+
+
+def changes_path(gt: str | Path) -> Path:
+    """The ground-truth changes file: ``gt`` itself, or ``gt/gt/changes.json`` for a scene
+    folder (the Replica layout that ``gsg synth --changed-out`` writes)."""
+    from gsg_core.io.replica import CHANGES
+
+    gt = Path(gt)
+    return gt / CHANGES if gt.is_dir() else gt

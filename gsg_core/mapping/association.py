@@ -14,12 +14,16 @@ Pure functions on numpy arrays. The DynamicGSG rule:
 A missing or zero feature counts as the zero vector (s_sem = 1/2): association then rests on the
 mask overlap alone, which needs IoU >= (delta_sim - (1 - w_g)/2) / w_g (0.6 with the defaults).
 
-Extension pass (gsg, not in the paper; ``extend_overlap`` > 0): a detection left unmatched is
-fused into the object j (any rendered size, taken or not) whose rendered pixels overlap its mask
-by |mask ∩ R_j| / min(|mask|, |R_j|) >= extend_overlap, when s_sem >= ``extend_sim``; the largest
-overlap wins. This is the object seen again with parts the map does not have yet: at the image
-border, or first seen small, its rendered area is below delta_pix or its IoU with the now larger
-mask is low, and the paper's rule would start a duplicate object. Neighbouring objects with the
+Extension pass (gsg, not in the paper; ``extend_overlap`` > 0), after the paper's pass and under
+the same rule that an object takes at most one detection per frame: a detection left unmatched
+may join an object j that no detection of this frame has taken (any rendered size) when their
+pixels overlap by |mask ∩ R_j| / min(|mask|, |R_j|) >= extend_overlap and s_sem >=
+``extend_sim``. The candidate pairs are assigned greedily and one-to-one by overlap (ties to the
+lower detection index, then the lower id). This is the object seen again with parts the map does
+not have yet: at the image border, or first seen small, its rendered area is below delta_pix or
+its IoU with the now larger mask is low, and the paper's rule would start a duplicate object.
+A second detection over an object already taken (one object detected in two pieces) starts a
+new object, which the mapper drops when it adds no new geometry. Neighbouring objects with the
 same label (two pillows side by side) share only boundary pixels and stay apart.
 """
 
@@ -163,10 +167,13 @@ def associate(
         out.matches[i] = int(ids[j])
     unmatched = [i for i in range(len(masks)) if i not in out.matches]
     if extend_overlap > 0 and unmatched:
+        taken = set(out.matches.values())
         for i, oid in extension_matches(masks, det_features, object_id_image, object_features,
-                                        unmatched, extend_overlap, extend_sim).items():  # fmt: skip
+                                        unmatched, extend_overlap, extend_sim,
+                                        taken).items():  # fmt: skip
             out.matches[i] = oid
             out.extended.append(i)
+        out.extended.sort()
     out.new = [i for i in range(len(masks)) if i not in out.matches]
     return out
 
@@ -179,29 +186,35 @@ def extension_matches(
     rows: list[int],
     min_overlap: float,
     min_sim: float,
+    taken: set[int] | frozenset[int] = frozenset(),
 ) -> dict[int, int]:
-    """The extension pass (module docstring) for detections ``rows``: row -> object id."""
+    """The extension pass (module docstring) for detections ``rows``: row -> object id, one-to-one,
+    never an object of ``taken`` (those matched by the paper's pass in this frame)."""
     ids, counts = visible_objects(object_id_image, 0)  # every rendered object
-    keep = [k for k, i in enumerate(ids) if int(i) in object_features]
+    keep = [k for k, i in enumerate(ids) if int(i) in object_features and int(i) not in taken]
     ids, counts = ids[keep], counts[keep]
-    if len(ids) == 0:
+    if len(ids) == 0 or not rows:
         return {}
     feats = np.stack([np.asarray(object_features[int(i)], dtype=np.float64) for i in ids])
     if det_features.shape[1] != feats.shape[1]:
         return {}  # the paper's pass already raised for a real mismatch; nothing to extend
     sem = (_normalise(det_features[rows]) @ _normalise(feats).T) / 2 + 0.5
-    out = {}
+    candidates = []  # (overlap, row, object id)
     for r, i in enumerate(rows):
         hit, inter = np.unique(object_id_image[masks[i]], return_counts=True)
         area = int(masks[i].sum())
-        best, best_ov = -1, min_overlap
         for h, c in zip(hit, inter, strict=True):
             k = np.searchsorted(ids, h)
             if h <= 0 or k >= len(ids) or ids[k] != h or sem[r, k] < min_sim:
                 continue
             ov = c / max(min(area, int(counts[k])), 1)
-            if ov >= best_ov and (best < 0 or ov > best_ov):
-                best, best_ov = int(h), ov
-        if best >= 0:
-            out[i] = best
+            if ov >= min_overlap:
+                candidates.append((float(ov), i, int(h)))
+    out: dict[int, int] = {}
+    used: set[int] = set()
+    for _, i, oid in sorted(candidates, key=lambda t: (-t[0], t[1], t[2])):
+        if i in out or oid in used:
+            continue
+        out[i] = oid
+        used.add(oid)
     return out

@@ -62,7 +62,8 @@ class MappingConfig:
     extend_overlap: float = 0.5
     """Extension pass (gsg_core.mapping.association; gsg, not in the paper; 0 = off): an unmatched
     detection joins the object whose rendered pixels overlap its mask by this fraction of the
-    smaller of the two, if their s_sem >= ``extend_sim``."""
+    smaller of the two, if their s_sem >= ``extend_sim``; only an object no detection of this
+    frame took, paired one-to-one, greedy by overlap."""
     extend_sim: float = 0.9
     """s_sem (feature cosine mapped to [0, 1]) the extension pass needs."""
     silhouette_threshold: float = 0.5

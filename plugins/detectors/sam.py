@@ -17,8 +17,12 @@ Expected files (docs/models.md shows how to export them):
   ``mask_input`` [1,1,256,256], ``has_mask_input`` [1], ``orig_im_size`` [2]; outputs ``masks``,
   ``iou_predictions``, ``low_res_masks`` [1,M,256,256].
 
-Per detection the box becomes two points labelled 2 (top-left) and 3 (bottom-right) plus a padding
-point (0, 0) labelled -1, all scaled into the 1024 frame. The plugin reads ``low_res_masks`` and
+Per detection the prompt is SAM's box prompt: ``point_coords`` [1,2,2] = the box's top-left and
+bottom-right corners, ``point_labels`` [1,2] = (2, 3), the coordinates mapped into the resized
+1024 frame as segment-anything's ``ResizeLongestSide.apply_coords`` maps them (x by new_w / w, y
+by new_h / h). No padding point: SAM's prompt encoder appends the (0, 0) point labelled -1 only
+when a prompt has no box (segment-anything's ONNX example adds it to point-only prompts). The
+plugin reads ``low_res_masks`` and
 does the post-processing itself (upscale to 1024 x 1024, crop the padding, resize to the image,
 logits > ``mask_threshold``), because the decoder's own ``masks`` output is traced for one aspect
 ratio in many exports.
@@ -114,16 +118,17 @@ def preprocess_nchw(resized: np.ndarray, long_side: int = 1024) -> np.ndarray:
 def box_prompt(
     box: np.ndarray, orig_hw: tuple[int, int], long_side: int = 1024
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Box x0,y0,x1,y1 (image pixels) -> point_coords [1,3,2], point_labels [1,3] float32:
-    corners labelled 2 and 3 and a padding point (0,0) labelled -1, in the L-frame."""
+    """Box x0,y0,x1,y1 (image pixels) -> SAM's box prompt: point_coords [1,2,2] float32 (the two
+    corners in the L-frame: x * new_w / w, y * new_h / h with (new_h, new_w) =
+    :func:`resize_shape`) and point_labels [1,2] float32 = (2, 3). A box prompt has no padding
+    point (SAM adds the (0, 0) point labelled -1 only to prompts without a box)."""
     h, w = orig_hw
     nh, nw = resize_shape(h, w, long_side)
     x0, y0, x1, y1 = np.asarray(box, dtype=np.float64)
-    coords = np.array([[[x0, y0], [x1, y1], [0.0, 0.0]]], dtype=np.float64)
+    coords = np.array([[[x0, y0], [x1, y1]]], dtype=np.float64)
     coords[..., 0] *= nw / w
     coords[..., 1] *= nh / h
-    coords[0, 2] = 0.0
-    labels = np.array([[2.0, 3.0, -1.0]], dtype=np.float32)
+    labels = np.array([[2.0, 3.0]], dtype=np.float32)
     return coords.astype(np.float32), labels
 
 
