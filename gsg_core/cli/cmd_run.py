@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from gsg_core.cli.cmd_serve import add_serve_options, live_server
 from gsg_core.cli.common import add_config_args, add_json_arg, emit_json
 from gsg_core.errors import ConfigError
 
@@ -16,6 +17,7 @@ Examples:
   gsg run --set source.frames=40 --out maps/quick
   gsg run -c my.yaml --checkpoint-every 20 --out maps/kitchen
   gsg run --resume maps/kitchen             # continue a run that was stopped
+  gsg run --serve --out maps/live           # serve it while it is built (docs/serve.md)
 """
 
 
@@ -29,6 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", metavar="MAP", help="continue from a saved map (skips the frames "
                    "it has seen; uses its config unless -c is given)")  # fmt: skip
     add_json_arg(p)
+    add_serve_options(p, live=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,12 +48,13 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or args.resume or "out/map"
     resumed = [("the resumed map --resume", args.resume)] if args.resume else []
     check_output(out, sources=source_paths(config), inputs=resumed)
-    with output_lock(out):
-        res = run_mapping(config, out, resume=args.resume, progress=progress)
+    with live_server(args, config, initial=args.resume) as served, output_lock(out):
+        res = run_mapping(config, out, resume=args.resume, progress=progress,
+                          listeners=served.listeners)
     summary = summary_dict(res)
     if args.json:
         emit_json(summary)
-        return 0
+        return served.linger()
     labels = ", ".join(f"{k} {v}" for k, v in res.objects_by_label.items()) or "none"
     held = f" ({res.frames_held_out} held out)" if res.frames_held_out else ""
     print(
@@ -64,4 +68,4 @@ def run(args: argparse.Namespace) -> int:
         ev = ", ".join(f"{k} {v}" for k, v in res.change_events.items())
         print(f"changes: {ev} (in {res.map_dir}/changes.jsonl)")
     print(f"map: {res.map_dir}")
-    return 0
+    return served.linger()

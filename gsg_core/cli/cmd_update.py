@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from gsg_core.cli.cmd_serve import add_serve_options, live_server
 from gsg_core.cli.common import add_config_args, add_json_arg, emit_json
 
 HELP = "update a saved map with a new sequence of the (changed) room; writes MAP2 + changes.jsonl"
@@ -26,6 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="MAP2", required=True, help="where to write the updated map: a "
                    "new or empty folder or a gsg map, which is replaced (MAP itself: in place)")  # fmt: skip
     add_json_arg(p)
+    add_serve_options(p, live=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -37,11 +39,12 @@ def run(args: argparse.Namespace) -> int:
     config = load_run_config(args.config, args.overrides)
     # MAP2 may be MAP itself: run_update reads MAP completely before its first save
     check_output(args.out, sources=source_paths(config), inputs=[("the input map MAP", args.map)])
-    with output_lock(args.out):
-        res = run_update(config, args.map, args.out, progress=None if args.json else progress)
+    with live_server(args, config, initial=args.map) as served, output_lock(args.out):
+        res = run_update(config, args.map, args.out, progress=None if args.json else progress,
+                         listeners=served.listeners)
     if args.json:
         emit_json({**res.summary(), "changes": [e.to_json() for e in res.events]})
-        return 0
+        return served.linger()
     c = res.counts
     print(
         f"updated with {res.frames} frames ({res.seconds_per_frame:.2f} s/frame): "
@@ -52,4 +55,4 @@ def run(args: argparse.Namespace) -> int:
             f"ATE {res.ate_before * 100:.2f} cm (source) -> {res.ate_after * 100:.2f} cm (refined)"
         )
     print(f"{res.n_gaussians} Gaussians, {res.n_objects} objects; map: {res.map_dir}")
-    return 0
+    return served.linger()
