@@ -20,22 +20,8 @@ import numpy as np
 
 from gsg_core.errors import ConfigError, SourceError
 from gsg_core.ground_truth import SceneGroundTruth
-from gsg_core.io.frames import (
-    FrameFiles,
-    FrameOptions,
-    IndexedSource,
-    PoseMode,
-    RawFrame,
-    assign_pose,
-    common_suffix,
-    depth_from_uint16,
-    drop_or_raise,
-    frame_numbers,
-    read_color,
-    read_uint16,
-    rigid_pose,
-    select_indices,
-)
+from gsg_core.io import frames as fr
+from gsg_core.io.frames import FrameFiles, FrameOptions, IndexedSource, PoseMode, RawFrame
 from gsg_core.io.replica import (
     DEPTH_SCALE,
     NICE_SLAM_CAMERA,
@@ -97,7 +83,7 @@ def _pose(line: TrajLine) -> np.ndarray:
     """The rigid pose of a traj.txt line; SourceError naming the file, line and frame."""
     if line.pose is None:
         raise SourceError(line.error)
-    return rigid_pose(line.pose, line.where)
+    return fr.rigid_pose(line.pose, line.where)
 
 
 class ReplicaSource(IndexedSource):
@@ -126,13 +112,13 @@ class ReplicaSource(IndexedSource):
         self.labels: dict[int, str] | None = None
         if cfg.instances and (self.root / OBJECTS).is_file():
             self.labels = {o.id: o.label for o in read_objects_json(self.root / OBJECTS)}
-        numbers = frame_numbers(colors, depths)
-        suffix = common_suffix(colors.values(), ".jpg")
+        numbers = fr.frame_numbers(colors, depths)
+        suffix = fr.common_suffix(colors.values(), ".jpg")
         self.n_total = len(numbers)
 
         self.items: list[FrameFiles] = []
         self._odometry: dict[int, np.ndarray] = {}
-        for pos in select_indices(len(numbers), cfg):
+        for pos in fr.select_indices(len(numbers), cfg):
             n = numbers[pos]
             color = colors.get(n, color_path(self.root, n, suffix))
             try:
@@ -143,7 +129,7 @@ class ReplicaSource(IndexedSource):
                 if odometry is not None:
                     self._odometry[n] = _pose(odometry[n])
             except SourceError as exc:
-                drop_or_raise(cfg, self.skips, f"frame {n} ({color})", exc)
+                fr.drop_or_raise(cfg, self.skips, f"frame {n} ({color})", exc)
                 continue
             self.items.append(FrameFiles(n, color, depth_path(self.root, n), pose))
         self._drop_incomplete(self._files, "replica")
@@ -164,7 +150,7 @@ class ReplicaSource(IndexedSource):
             base, scale = read_cam_params(self.cam_params_file)
             size = (base.width, base.height)
         else:
-            h, w = read_color(first, "replica").shape[:2]
+            h, w = fr.read_color(first, "replica").shape[:2]
             size = (w, h)
             known = size == (NICE_SLAM_CAMERA.width, NICE_SLAM_CAMERA.height)
             base, scale = (NICE_SLAM_CAMERA if known else None), DEPTH_SCALE
@@ -193,14 +179,14 @@ class ReplicaSource(IndexedSource):
 
     def load(self, item: FrameFiles) -> RawFrame:
         what = f"frame {item.number}"
-        rgb = read_color(item.color, what)
-        depth = depth_from_uint16(read_uint16(item.depth, what), self.depth_scale)
+        rgb = fr.read_color(item.color, what)
+        depth = fr.depth_from_uint16(fr.read_uint16(item.depth, what), self.depth_scale)
         raw = RawFrame(rgb, depth, item.number / self.cfg.fps, name=str(item.color))
         if self.labels is not None:
             inst = instance_path(self.root, item.number)
-            raw.instance_ids = read_uint16(inst, what, "instance image").astype(np.int32)
+            raw.instance_ids = fr.read_uint16(inst, what, "instance image").astype(np.int32)
             raw.instance_labels = dict(self.labels)
-        raw = assign_pose(item.pose, self.cfg.poses, raw)
+        raw = fr.assign_pose(item.pose, self.cfg.poses, raw)
         odo = self._odometry.get(item.number)
         if odo is not None:
             raw.pose, raw.pose_source = odo.copy(), PoseSource.ODOMETRY

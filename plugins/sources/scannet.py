@@ -19,24 +19,8 @@ from typing import Literal
 import numpy as np
 
 from gsg_core.errors import SourceError
-from gsg_core.io.frames import (
-    FrameFiles,
-    FrameOptions,
-    IndexedSource,
-    PoseMode,
-    RawFrame,
-    assign_pose,
-    common_suffix,
-    depth_from_uint16,
-    drop_or_raise,
-    frame_numbers,
-    read_color,
-    read_matrix,
-    read_uint16,
-    resize_color,
-    rigid_pose,
-    select_indices,
-)
+from gsg_core.io import frames as fr
+from gsg_core.io.frames import FrameFiles, FrameOptions, IndexedSource, PoseMode, RawFrame
 from gsg_core.registry import PluginSpec
 from gsg_core.types import Camera
 
@@ -82,11 +66,11 @@ class ScanNetSource(IndexedSource):
             raise SourceError(f"scannet: no images in {self.root / 'color'} (empty sequence)")
         if not depths:
             raise SourceError(f"scannet: no depth images in {self.root / 'depth'}")
-        numbers = frame_numbers(colors, depths)
-        suffix = common_suffix(colors.values(), ".jpg")
+        numbers = fr.frame_numbers(colors, depths)
+        suffix = fr.common_suffix(colors.values(), ".jpg")
         first_depth = min(depths)
-        dh, dw = read_uint16(depths[first_depth], f"frame {first_depth}").shape
-        self.color_size = read_color(colors[min(colors)], f"frame {min(colors)}").shape[1::-1]
+        dh, dw = fr.read_uint16(depths[first_depth], f"frame {first_depth}").shape
+        self.color_size = fr.read_color(colors[min(colors)], f"frame {min(colors)}").shape[1::-1]
         self.native = self._camera(dw, dh)
         self.depth_scale = cfg.depth_scale
         self.n_total = len(numbers)
@@ -94,19 +78,19 @@ class ScanNetSource(IndexedSource):
         """Frames dropped because their pose is inf/NaN (ScanNet's 'tracking lost')."""
 
         self.items: list[FrameFiles] = []
-        for pos in select_indices(len(numbers), cfg):
+        for pos in fr.select_indices(len(numbers), cfg):
             n = numbers[pos]
             pose_file = self.root / "pose" / f"{n}.txt"
             what = f"frame {n} ({pose_file})"
             try:
-                M = read_matrix(pose_file, (4, 4), what)
+                M = fr.read_matrix(pose_file, (4, 4), what)
                 if not np.all(np.isfinite(M)):
                     self.invalid_poses += 1
                     self.skips.add(what, "invalid pose (inf/NaN)")
                     continue
-                pose = rigid_pose(M, what)
+                pose = fr.rigid_pose(M, what)
             except SourceError as exc:
-                drop_or_raise(cfg, self.skips, what, exc)
+                fr.drop_or_raise(cfg, self.skips, what, exc)
                 continue
             color = colors.get(n, self.root / "color" / f"{n}{suffix}")
             depth = depths.get(n, self.root / "depth" / f"{n}.png")
@@ -119,7 +103,7 @@ class ScanNetSource(IndexedSource):
     def _camera(self, dw: int, dh: int) -> Camera:
         which = self.cfg.intrinsics
         f = self.root / "intrinsic" / f"intrinsic_{which}.txt"
-        K = read_matrix(f, (4, 4), "scannet")[:3, :3]
+        K = fr.read_matrix(f, (4, 4), "scannet")[:3, :3]
         if which == "depth":
             return Camera.from_K(K, dw, dh)
         cw, ch = self.color_size
@@ -130,11 +114,11 @@ class ScanNetSource(IndexedSource):
 
     def load(self, item: FrameFiles) -> RawFrame:
         what = f"frame {item.number}"
-        rgb = read_color(item.color, what)
-        rgb = resize_color(rgb, self.native.width, self.native.height)
-        depth = depth_from_uint16(read_uint16(item.depth, what), self.depth_scale)
+        rgb = fr.read_color(item.color, what)
+        rgb = fr.resize_color(rgb, self.native.width, self.native.height)
+        depth = fr.depth_from_uint16(fr.read_uint16(item.depth, what), self.depth_scale)
         raw = RawFrame(rgb, depth, item.number / self.cfg.fps, name=str(item.color))
-        return assign_pose(item.pose, self.cfg.poses, raw)
+        return fr.assign_pose(item.pose, self.cfg.poses, raw)
 
 
 PLUGIN_SPECS = [

@@ -17,23 +17,8 @@ from pathlib import Path
 from typing import Optional
 
 from gsg_core.errors import SourceError
-from gsg_core.io.frames import (
-    FrameFiles,
-    FrameOptions,
-    IndexedSource,
-    PoseMode,
-    RawFrame,
-    assign_pose,
-    common_suffix,
-    depth_from_uint16,
-    drop_or_raise,
-    frame_numbers,
-    read_color,
-    read_matrix,
-    read_uint16,
-    rigid_pose,
-    select_indices,
-)
+from gsg_core.io import frames as fr
+from gsg_core.io.frames import FrameFiles, FrameOptions, IndexedSource, PoseMode, RawFrame
 from gsg_core.registry import PluginSpec
 from gsg_core.types import Camera
 
@@ -78,22 +63,22 @@ class SevenScenesSource(IndexedSource):
             raise SourceError(
                 f"sevenscenes: no frame-*.color.png|jpg in {self.root} (empty sequence)"
             )
-        numbers = frame_numbers(colors, depths)
-        suffix = common_suffix(colors.values())
-        h, w = read_color(colors[min(colors)], f"frame {min(colors)}").shape[:2]
+        numbers = fr.frame_numbers(colors, depths)
+        suffix = fr.common_suffix(colors.values())
+        h, w = fr.read_color(colors[min(colors)], f"frame {min(colors)}").shape[:2]
         self.native = self._camera(w, h)
         self.depth_scale = cfg.depth_scale
         self.n_total = len(numbers)
         self.items: list[FrameFiles] = []
-        for pos in select_indices(len(numbers), cfg):
+        for pos in fr.select_indices(len(numbers), cfg):
             n = numbers[pos]
             color = colors.get(n, self.root / f"frame-{n:06d}.color{suffix}")
             pose_file = self.root / f"frame-{n:06d}.pose.txt"
             what = f"frame {n} ({pose_file})"
             try:
-                pose = rigid_pose(read_matrix(pose_file, (4, 4), what), what)
+                pose = fr.rigid_pose(fr.read_matrix(pose_file, (4, 4), what), what)
             except SourceError as exc:
-                drop_or_raise(cfg, self.skips, what, exc)
+                fr.drop_or_raise(cfg, self.skips, what, exc)
                 continue
             depth = depths.get(n, self.root / f"frame-{n:06d}.depth.png")
             self.items.append(FrameFiles(n, color, depth, pose))
@@ -107,7 +92,7 @@ class SevenScenesSource(IndexedSource):
             return Camera(fx, fy, cx, cy, w, h)
         f = self.root / "camera-intrinsics.txt"
         if f.is_file():
-            return Camera.from_K(read_matrix(f, (3, 3), "sevenscenes"), w, h)
+            return Camera.from_K(fr.read_matrix(f, (3, 3), "sevenscenes"), w, h)
         return Camera(*SEVENSCENES_K, w, h)
 
     def item_name(self, item: FrameFiles) -> str:
@@ -115,10 +100,10 @@ class SevenScenesSource(IndexedSource):
 
     def load(self, item: FrameFiles) -> RawFrame:
         what = f"frame {item.number}"
-        rgb = read_color(item.color, what)
-        depth = depth_from_uint16(read_uint16(item.depth, what), self.depth_scale, INVALID_DEPTH)
+        rgb = fr.read_color(item.color, what)
+        depth = fr.depth_from_uint16(fr.read_uint16(item.depth, what), self.depth_scale, INVALID_DEPTH)
         raw = RawFrame(rgb, depth, item.number / self.cfg.fps, name=str(item.color))
-        return assign_pose(item.pose, self.cfg.poses, raw)
+        return fr.assign_pose(item.pose, self.cfg.poses, raw)
 
 
 PLUGIN_SPECS = [
