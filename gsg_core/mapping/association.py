@@ -29,6 +29,7 @@ same label (two pillows side by side) share only boundary pixels and stay apart.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -109,22 +110,14 @@ def association_scores(
     return s_geo, s_sem, w_geo * s_geo + (1.0 - w_geo) * s_sem
 
 
-def greedy_assign(scores: np.ndarray, threshold: float) -> list[tuple[int, int]]:
-    """One-to-one greedy matching on [n, k] ``scores``: repeatedly take the highest pair whose
-    score is >= ``threshold``. Returns (row, col) pairs; ties go to the lower row, then column."""
-    pairs = []
-    if scores.size == 0:
-        return pairs
-    order = sorted(
-        (
-            (float(scores[i, j]), i, j)
-            for i in range(scores.shape[0])
-            for j in range(scores.shape[1])
-        ),
-        key=lambda t: (-t[0], t[1], t[2]),
-    )
+def greedy_pairs(candidates: Iterable[tuple[float, int, int]],
+                 threshold: float) -> list[tuple[int, int]]:  # fmt: skip
+    """One-to-one greedy matching of (score, row, col) candidates: repeatedly take the highest
+    pair whose score is >= ``threshold`` and whose row and column are both still free. Returns
+    (row, col) pairs; ties go to the lower row, then column."""
+    pairs: list[tuple[int, int]] = []
     used_r, used_c = set(), set()
-    for s, i, j in order:
+    for s, i, j in sorted(candidates, key=lambda t: (-t[0], t[1], t[2])):
         if s < threshold:
             break
         if i in used_r or j in used_c:
@@ -133,6 +126,12 @@ def greedy_assign(scores: np.ndarray, threshold: float) -> list[tuple[int, int]]
         used_r.add(i)
         used_c.add(j)
     return pairs
+
+
+def greedy_assign(scores: np.ndarray, threshold: float) -> list[tuple[int, int]]:
+    """:func:`greedy_pairs` on [n, k] ``scores`` (row = detection, column = object index)."""
+    return greedy_pairs(((float(scores[i, j]), i, j) for i in range(scores.shape[0])
+                         for j in range(scores.shape[1])), threshold)  # fmt: skip
 
 
 def associate(
@@ -210,11 +209,4 @@ def extension_matches(
             ov = c / max(min(area, int(counts[k])), 1)
             if ov >= min_overlap:
                 candidates.append((float(ov), i, int(h)))
-    out: dict[int, int] = {}
-    used: set[int] = set()
-    for _, i, oid in sorted(candidates, key=lambda t: (-t[0], t[1], t[2])):
-        if i in out or oid in used:
-            continue
-        out[i] = oid
-        used.add(oid)
-    return out
+    return dict(greedy_pairs(candidates, min_overlap))
