@@ -65,7 +65,7 @@ from gsg_core.mapping.tracking import Tracker, frame_tensors
 from gsg_core.pipeline import Components, build
 from gsg_core.registry import default_registry
 from gsg_core.snapshot import take_snapshot
-from gsg_core.types import Frame
+from gsg_core.types import Frame, PoseSource
 
 log = logging.getLogger(__name__)
 
@@ -163,8 +163,9 @@ def run_loop(config: RunConfig, out: Path, comps: Components, setup: RunSetup,
         with registry.listening(comps.viewer, *setup.listeners):
             hook.gsg_run_started(command=setup.command, out=str(out))
             try:
-                rec = _map_frames(config, out, comps, setup, progress)
-                rec = _finish(config, out, comps, setup, rec)
+                mapper = Mapper(setup.mapping, comps.renderer, setup.state)
+                rec = _map_frames(config, out, comps, setup, mapper, progress)
+                rec = _finish(config, out, comps, setup, mapper, rec)
                 ok = True
             finally:
                 hook.gsg_run_finished(out=str(out), ok=ok)
@@ -177,11 +178,10 @@ def run_loop(config: RunConfig, out: Path, comps: Components, setup: RunSetup,
 
 
 def _map_frames(config: RunConfig, out: Path, comps: Components, setup: RunSetup,
-                progress: Progress | None) -> LoopRecord:  # fmt: skip
+                mapper: Mapper, progress: Progress | None) -> LoopRecord:  # fmt: skip
     """The per-frame part of the loop."""
     state, mcfg = setup.state, setup.mapping
     rec = LoopRecord(held_out=setup.held_out)
-    mapper = Mapper(mcfg, comps.renderer, state)
     tracker = Tracker(comps.renderer, config.tracking)
     hook = default_registry().hook()
     snapshots = bool(hook.gsg_map_snapshot.get_hookimpls())
@@ -232,13 +232,11 @@ def _map_frames(config: RunConfig, out: Path, comps: Components, setup: RunSetup
     return rec
 
 
-def _finish(config: RunConfig, out: Path, comps: Components, setup: RunSetup,
+def _finish(config: RunConfig, out: Path, comps: Components, setup: RunSetup, mapper: Mapper,
             rec: LoopRecord) -> LoopRecord:  # fmt: skip
     """The end of the loop: final pass, change events, scene graph, save, events announced."""
     state, mcfg = setup.state, setup.mapping
-    mapper = Mapper(mcfg, comps.renderer, state)
-    mapped_before = setup.mapped_before
-    if setup.final_pass and mcfg.final_iterations and state.frames_mapped > mapped_before:
+    if setup.final_pass and mcfg.final_iterations and state.frames_mapped > setup.mapped_before:
         t_refine = time.perf_counter()
         mapper.refine()
         rec.refine_seconds = time.perf_counter() - t_refine
@@ -264,7 +262,7 @@ def _pose_trusted(tracker: Tracker, frame: Frame) -> bool:
     """Objects are judged only from a pose that refinement accepted (or a true pose): a view
     from a pose that failed to refine would make every object look changed."""
     return (not tracker.results or tracker.results[-1].refined
-            or frame.pose_source.value == "ground_truth")  # fmt: skip
+            or frame.pose_source == PoseSource.GROUND_TRUTH)  # fmt: skip
 
 
 def _record_frame(rec: LoopRecord, frame: Frame, pose: np.ndarray, n_gaussians: int,

@@ -261,16 +261,25 @@ def nearest(times: np.ndarray, t: float, max_dt: float) -> int | None:
 # image reading
 
 
+def _imread(path: Path, where: str, kind: str) -> np.ndarray:
+    """The image file as OpenCV reads it (unchanged depth and channels); SourceError naming the
+    file when it is missing or cannot be decoded. ``where`` is a message prefix."""
+    import cv2
+
+    if not path.is_file():
+        raise SourceError(f"{where}{kind} not found: {path}")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise SourceError(f"{where}cannot read {kind} (corrupt or unknown format): {path}")
+    return img
+
+
 def read_color(path: Path, what: str = "") -> np.ndarray:
     """[H,W,3] uint8 RGB from an image file; SourceError naming the file (and ``what``)."""
     import cv2
 
     where = f"{what}: " if what else ""
-    if not path.is_file():
-        raise SourceError(f"{where}colour image not found: {path}")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise SourceError(f"{where}cannot read colour image (corrupt or unknown format): {path}")
+    img = _imread(path, where, "colour image")
     if img.dtype == np.uint16:
         img = (img >> 8).astype(np.uint8)
     if img.dtype != np.uint8:
@@ -286,14 +295,8 @@ def read_color(path: Path, what: str = "") -> np.ndarray:
 
 def read_uint16(path: Path, what: str = "", kind: str = "depth image") -> np.ndarray:
     """[H,W] uint16 from a single-channel 16-bit PNG (depth, instance ids)."""
-    import cv2
-
     where = f"{what}: " if what else ""
-    if not path.is_file():
-        raise SourceError(f"{where}{kind} not found: {path}")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise SourceError(f"{where}cannot read {kind} (corrupt or unknown format): {path}")
+    img = _imread(path, where, kind)
     if img.ndim != 2 or img.dtype != np.uint16:
         raise SourceError(
             f"{where}{kind} must be single-channel uint16, got {img.dtype} shape {list(img.shape)}: "
