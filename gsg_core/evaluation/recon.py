@@ -1,8 +1,10 @@
 """Reconstruction quality of a map: PSNR, SSIM and depth L1 on training and held-out views.
 
-Each view is rendered from the frame's true pose; where the source has none, from the pose the map
-mapped the frame with (its trajectory.txt: tracked, or the source's), else from the source's pose;
-a frame with none of them (a held-out frame of a stream without poses) is skipped and counted in
+A map lives in the frame of the poses it was mapped with, so a frame the map mapped is rendered
+from that pose (its trajectory.txt), or from the frame's true pose where the two agree (a map made
+from true poses). A frame the map did not map (held out) is rendered from its true pose when the
+map was made from true poses, else from the source's pose; a frame with no pose in the map's frame
+(a held-out frame of a map made from tracked poses without source poses) is skipped and counted in
 ``no_pose``. PSNR and SSIM compare the rendered colour clamped to [0, 1] with the frame's colour, per
 view, then averaged over views (the 3DGS / SplaTAM convention); depth L1 is the mean absolute
 difference in metres over pixels with valid observed depth, averaged over views.
@@ -75,17 +77,36 @@ def _lpips_model() -> Any:
     return lpips.LPIPS(net="alex", pretrained=True, verbose=False).eval()
 
 
-def view_pose(frame: Frame, mapped: Mapping[int, np.ndarray]) -> tuple[np.ndarray | None, str]:
-    """The pose to evaluate ``frame`` from and its kind: the true pose, else the pose the map
-    mapped it with (``mapped``: source frame index -> [4,4]), else the source's; (None, "") when
-    none is known."""
-    if frame.gt_pose is not None:
-        return frame.gt_pose, "true"
+SAME_POSE_TOL = 1e-6
+"""A mapped pose within this (max abs difference of the [4,4] entries) of the true pose is the
+true pose: the map was made from true poses."""
+
+
+def view_pose(frame: Frame, mapped: Mapping[int, np.ndarray],
+              true_frame: bool = True) -> tuple[np.ndarray | None, str]:  # fmt: skip
+    """The pose to evaluate ``frame`` from and its kind (module docstring): ``mapped`` is source
+    frame index -> [4,4] pose the map mapped it with; ``true_frame`` says whether the map was made
+    from true poses (so true poses of frames it did not map are in its frame). (None, "") when no
+    pose in the map's frame is known."""
+    gt = frame.gt_pose
     if frame.index in mapped:
-        return mapped[frame.index], "mapped"
+        m = mapped[frame.index]
+        if gt is not None and np.abs(np.asarray(gt) - m).max() <= SAME_POSE_TOL:
+            return gt, "true"
+        return m, "mapped"
+    if gt is not None and true_frame:
+        return gt, "true"
     if frame.pose is not None:
         return frame.pose, "source"
     return None, ""
+
+
+def made_from_true_poses(mapped: Mapping[int, np.ndarray], frame: Frame) -> bool | None:
+    """Whether ``frame`` shows the map was made from true poses: None when it cannot tell (the
+    frame was not mapped, or has no true pose)."""
+    if frame.index not in mapped or frame.gt_pose is None:
+        return None
+    return bool(np.abs(np.asarray(frame.gt_pose) - mapped[frame.index]).max() <= SAME_POSE_TOL)
 
 
 def view_metrics(
@@ -127,8 +148,8 @@ class _ViewSet:
     no_pose: list[int] = field(default_factory=list)
 
     def add(self, renderer: Renderer, gaussians: Gaussians, frame: Frame, model: Any,
-            mapped: Mapping[int, np.ndarray]) -> None:  # fmt: skip
-        pose, kind = view_pose(frame, mapped)
+            mapped: Mapping[int, np.ndarray], true_frame: bool) -> None:  # fmt: skip
+        pose, kind = view_pose(frame, mapped, true_frame)
         if pose is None:
             self.no_pose.append(frame.index)
             return
@@ -160,22 +181,26 @@ def evaluate_recon(
 ) -> dict[str, Any]:
     """Metrics on the training views (every ``train_every``-th of them) and on all held-out views
     among the first ``frames_seen`` frames of ``source``; ``mapped_poses`` (source frame index ->
-    [4,4]) are the poses the map mapped its frames with, used where a frame has no true pose."""
+    [4,4]) are the poses the map mapped its frames with (module docstring)."""
     from gsg_core.mapping.mapper import is_held_out
 
     mapped = mapped_poses or {}
     ok, note = lpips_availability()
     model = _lpips_model() if ok else None
     train, held = _ViewSet(), _ViewSet()
+    true_frame = True  # until a mapped frame shows otherwise (they come before held-out ones)
     k = 0
     for f in source:
         if f.index >= frames_seen:
             break
+        seen = made_from_true_poses(mapped, f)
+        if seen is not None:
+            true_frame = seen
         if is_held_out(f.index, holdout_every):
-            held.add(renderer, gaussians, f, model, mapped)
+            held.add(renderer, gaussians, f, model, mapped, true_frame)
         else:
             if k % max(train_every, 1) == 0:
-                train.add(renderer, gaussians, f, model, mapped)
+                train.add(renderer, gaussians, f, model, mapped, true_frame)
             k += 1
     return {
         "train": train.average().to_json(),
