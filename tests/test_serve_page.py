@@ -41,14 +41,16 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def wait(what: str, cond, timeout: float = 60.0):
+def wait(what: str, cond, timeout: float = 60.0, detail=None):
+    """Poll ``cond`` until it is truthy; on time-out say what the page showed (``detail()``)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = cond()
         if value:
             return value
         time.sleep(0.1)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+    seen = f"; the page shows {detail()}" if detail is not None else ""
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}{seen}")
 
 
 @pytest.fixture
@@ -102,11 +104,17 @@ def test_a_query_highlights_its_answer_on_the_plan_and_in_the_view(browser, tiny
             return (view.get_attribute("data-highlight") == str(answer)
                     and browser.execute_script("return arguments[0].naturalWidth", view) == width)  # fmt: skip
 
-        wait("the view looking at the answer", lambda: shown(400))  # POST /render, 400 wide
+        def view_state() -> str:
+            width = browser.execute_script("return arguments[0].naturalWidth", view)
+            note = browser.find_element(By.ID, "view-note").text
+            return f"highlight={view.get_attribute('data-highlight')!r} width={width} note={note!r}"
+
+        # POST /render, 400 wide
+        wait("the view looking at the answer", lambda: shown(400), detail=view_state)
         shot = tmp_path / "serve_page.png"
         assert browser.save_screenshot(str(shot)) and shot.stat().st_size > 10_000
         browser.find_element(By.ID, "look").click()
-        wait("the highlighted frame view", lambda: shown(64))  # GET /render?frame=K
+        wait("the highlighted frame view", lambda: shown(64), detail=view_state)  # GET /render?frame=K
         origin = srv.url.rstrip("/")
         loaded = browser.execute_script(
             "return performance.getEntriesByType('resource').map(e => e.name)")

@@ -8,7 +8,7 @@ const CATEGORIES = ["Asset", "Ordinary", "Standalone"];
 const $ = (id) => document.getElementById(id);
 
 const state = { objects: [], graph: null, selected: null, hits: [], lastFrame: null,
-                version: null, refreshTimer: null, viewTimer: null, viewUrl: null };
+                version: null, refreshTimer: null, viewTimer: null, viewUrl: null, viewSeq: 0 };
 
 // -- requests ---------------------------------------------------------------------------------
 function url(path, params = {}) {
@@ -200,7 +200,10 @@ function lookAt(o) {
   return [0, 1, 2].map((i) => [right[i], down[i], fwd[i], eye[i]]).concat([[0, 0, 0, 1]]);
 }
 
+// views can finish out of order (a slow first render, a quick one after it): only the newest
+// request may change the image, so the view always shows what was asked for last
 async function loadView() {
+  const seq = ++state.viewSeq;
   const frame = Number($("frame").value);
   const mode = $("render-mode").value;
   const obj = state.objects.find((o) => o.id === state.selected && o.center && o.bbox_min);
@@ -216,6 +219,7 @@ async function loadView() {
       throw new Error(body.error || `HTTP ${r.status}`);
     }
     const blob = await r.blob();
+    if (seq !== state.viewSeq) return;
     if (state.viewUrl) URL.revokeObjectURL(state.viewUrl);
     state.viewUrl = URL.createObjectURL(blob);
     $("view").src = state.viewUrl;
@@ -224,7 +228,7 @@ async function loadView() {
     $("view-note").textContent = state.selected === null ? ""
       : `object #${state.selected} tinted${look ? ", seen from beside it" : ""}`;
   } catch (e) {
-    $("view-note").textContent = `no view: ${e.message}`;
+    if (seq === state.viewSeq) $("view-note").textContent = `no view: ${e.message}`;
   }
 }
 
