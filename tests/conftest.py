@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -31,3 +32,17 @@ def redkitchen(shared_dir: Path) -> Path:
     if not p.is_dir():
         pytest.skip("7-Scenes redkitchen frames are not present")
     return p
+
+
+
+@pytest.fixture(autouse=True)
+def _root_logging_restored():
+    """The CLI run in-process points the root logger at this test's captured stderr; take that
+    handler off afterwards so a later test does not log into a closed capture file."""
+    root = logging.getLogger()
+    level, handlers = root.level, list(root.handlers)
+    yield
+    for h in list(root.handlers):
+        if type(h) is logging.StreamHandler and h not in handlers:
+            root.removeHandler(h)
+    root.setLevel(level)

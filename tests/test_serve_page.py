@@ -82,6 +82,23 @@ def selected_ids(driver) -> list[str]:
 
 def test_a_query_highlights_its_answer_on_the_plan_and_in_the_view(browser, tiny_map, tmp_path):
     srv = saved_map_server(str(tiny_map), None, [], host="127.0.0.1", port=0, token=None).start()
+    # the page's first view (a frame render) is made to finish after the query's view: the page
+    # must still end up showing the view asked for last
+    first_render = srv.service.render_frame
+    calls = []
+    slow_done = threading.Event()
+
+    def slow_first_render(*args, **kwargs):
+        calls.append(1)
+        if len(calls) > 1:
+            return first_render(*args, **kwargs)
+        time.sleep(3.0)
+        try:
+            return first_render(*args, **kwargs)
+        finally:
+            slow_done.set()
+
+    srv.service.render_frame = slow_first_render
     try:
         objects = httpx.get(srv.url + "objects", timeout=30).json()
         browser.get(srv.url)
@@ -111,6 +128,9 @@ def test_a_query_highlights_its_answer_on_the_plan_and_in_the_view(browser, tiny
 
         # POST /render, 400 wide
         wait("the view looking at the answer", lambda: shown(400), detail=view_state)
+        assert slow_done.wait(30)  # the stale first view has arrived by now, and is not shown
+        time.sleep(0.5)
+        assert shown(400), view_state()
         shot = tmp_path / "serve_page.png"
         assert browser.save_screenshot(str(shot)) and shot.stat().st_size > 10_000
         browser.find_element(By.ID, "look").click()
