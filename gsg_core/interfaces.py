@@ -32,6 +32,9 @@ class FrameSource(Protocol):
         """Intrinsics of the frames this source yields (after any resize)."""
         ...
 
+    # Optional: ``live = True`` on a source whose frames arrive in real time from a device (a
+    # camera), which the run cannot slow down; see :func:`source_is_live`.
+
 
 @runtime_checkable
 class Detector(Protocol):
@@ -159,6 +162,13 @@ def source_length(source: object) -> int | None:
     streams; this calls ``__len__`` itself."""
     n = type(source).__len__(source)  # type: ignore[attr-defined]
     return None if n < 0 else int(n)
+
+
+def source_is_live(source: object) -> bool:
+    """Whether a frame source streams in real time from a device: its optional ``live``
+    attribute is True (a live camera). Datasets and recordings, read at the mapper's pace, are
+    not live. ``mapping.frames: auto`` maps only keyframes of a live source."""
+    return getattr(source, "live", False) is True
 
 
 @runtime_checkable

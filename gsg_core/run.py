@@ -2,10 +2,12 @@
 
 Per frame of the source, in this order::
 
-    source ─▶ track (pose refined against the map) ─▶ detect changes (update / detect_changes:
-    judge the map's objects in this view, delete what is confirmed gone) ─▶ perceive (detector →
-    segmenter → embedder) ─▶ map_frame (associate, fuse, densify, optimise, prune; the mapper) ─▶
-    note new objects ─▶ checkpoint
+    source ─▶ track (pose refined against the map) ─▶ gate (is the frame mapped?
+    ``mapping.frames``, gsg_core.mapping.keyframes.MappingGate; a frame that is not is only
+    recorded with its tracked pose) ─▶ detect changes (update / detect_changes: judge the map's
+    objects in this view, delete what is confirmed gone) ─▶ perceive (detector → segmenter →
+    embedder) ─▶ map_frame (associate, fuse, densify, optimise, prune; the mapper) ─▶ note new
+    objects ─▶ checkpoint
 
 and at the end: final refinement over the run's views ─▶ change events (moved = disappeared +
 appeared of one label) ─▶ classify (LLM plugin) and scene graph ─▶ save (one atomic swap with
@@ -49,7 +51,7 @@ from gsg_core.errors import ConfigError, LLMError, MapFormatError, SourceError
 from gsg_core.geometry import ate_rmse
 from gsg_core.graph import scene_graph as sg
 from gsg_core.graph.classify import classify_objects
-from gsg_core.interfaces import source_length
+from gsg_core.interfaces import source_is_live, source_length
 from gsg_core.io.prefetch import prefetch
 from gsg_core.io.store import (
     MappedView,
@@ -60,6 +62,7 @@ from gsg_core.io.store import (
     save_map,
     trajectory_files,
 )
+from gsg_core.mapping.keyframes import MappingGate
 from gsg_core.mapping.mapper import Mapper, MappingConfig, MapState, is_held_out
 from gsg_core.mapping.tracking import Tracker, frame_tensors
 from gsg_core.pipeline import Components, build
@@ -129,15 +132,24 @@ class LoopRecord:
     held_out: int = 0
     seconds: list[float] = field(default_factory=list)
     """Wall time of each mapped frame (tracking, change detection, perception, mapping)."""
+    track_seconds: list[float] = field(default_factory=list)
+    """Wall time of each frame that was tracked but not mapped."""
     counts: list[int] = field(default_factory=list)
     """Map size after each mapped frame."""
     poses: list[np.ndarray] = field(default_factory=list)
-    """[4,4] pose each mapped frame was mapped with."""
+    """[4,4] pose of each tracked frame (held-out frames are not tracked): the pose a mapped
+    frame was mapped with."""
     source_poses: list[np.ndarray] = field(default_factory=list)
     true_poses: list[np.ndarray] = field(default_factory=list)
     views: list[MappedView] = field(default_factory=list)
-    """Source index, timestamp, camera and true pose of each mapped frame, as ``poses`` (the
-    map's trajectory.txt and views.json)."""
+    """Source index, timestamp, camera, true pose and whether it was mapped of each tracked
+    frame, as ``poses`` (the map's trajectory.txt and views.json)."""
+    mapped_by: dict[str, int] = field(default_factory=dict)
+    """Mapped frames by the reason the gate mapped them (``all`` when every frame is)."""
+
+    @property
+    def frames_tracked(self) -> int:
+        return len(self.views)
     refine_seconds: float = 0.0
     events: list[ChangeEvent] | None = None
     """The run's change events (None when change detection is off)."""
@@ -186,6 +198,13 @@ def _map_frames(config: RunConfig, out: Path, comps: Components, setup: RunSetup
     hook = default_registry().hook()
     snapshots = bool(hook.gsg_map_snapshot.get_hookimpls())
     seen_base = state.frames_seen
+    live = source_is_live(comps.source)
+    gate = MappingGate(mcfg.gate_rule(live))
+    if gate.rule is not None:
+        log.info("mapping keyframes only (mapping.frames=%s%s): moved > %g m, turned > %g deg, "
+                 "overlap < %g or %d frames since the last mapped one", mcfg.frames,
+                 ", a live source" if mcfg.frames == "auto" else "", gate.rule.translation,
+                 gate.rule.rotation, gate.rule.overlap, gate.rule.max_gap)  # fmt: skip
     reader = frames = prefetch(comps.source, mcfg.prefetch_frames)
     if progress is not None:
         frames = progress(frames, total=_expected_frames(comps, mcfg), desc=setup.desc)
@@ -203,6 +222,11 @@ def _map_frames(config: RunConfig, out: Path, comps: Components, setup: RunSetup
         t0 = time.perf_counter()
         rgb, depth = frame_tensors(frame)
         pose = tracker.track(frame, state.gaussians, rgb, depth)
+        reason = gate.decide(frame.index, pose, frame.depth, frame.camera)
+        if reason is None:  # tracked only: its pose goes into the trajectory
+            _record_frame(rec, frame, pose, None, time.perf_counter() - t0)
+            continue
+        gate.mapped(frame.index, pose, frame.camera, reason)
         if setup.changes is not None and _pose_trusted(tracker, frame):
             setup.changes.before_frame(state, frame, pose, rgb, depth, setup.graph)
         detections = comps.perception(frame)
@@ -227,6 +251,12 @@ def _map_frames(config: RunConfig, out: Path, comps: Components, setup: RunSetup
         ):
             _save(out, config, setup, rec, graph=None)
     reader.close()  # stops the read-ahead thread after a max_frames break
+    rec.mapped_by = dict(gate.reasons)
+    n_mapped = len(rec.seconds)
+    why = ", ".join(f"{k} {v}" for k, v in rec.mapped_by.items())
+    log.info("tracked %d frames, mapped %d (%s)%s", rec.frames_tracked, n_mapped, why or "none",
+             f", {rec.held_out - setup.held_out} held out" if rec.held_out > setup.held_out
+             else "")  # fmt: skip
     if state.frames_mapped == 0 or (setup.needs_frames and rec.frames == 0):
         raise SourceError(f"the source ({config.source.type}) gave no frames to map")
     return rec
@@ -265,12 +295,17 @@ def _pose_trusted(tracker: Tracker, frame: Frame) -> bool:
             or frame.pose_source == PoseSource.GROUND_TRUTH)  # fmt: skip
 
 
-def _record_frame(rec: LoopRecord, frame: Frame, pose: np.ndarray, n_gaussians: int,
+def _record_frame(rec: LoopRecord, frame: Frame, pose: np.ndarray, n_gaussians: int | None,
                   seconds: float) -> None:  # fmt: skip
-    rec.seconds.append(seconds)
-    rec.counts.append(n_gaussians)
+    """Record a tracked frame: mapped (the map then had ``n_gaussians``), or only tracked
+    (``n_gaussians`` None)."""
+    if n_gaussians is None:
+        rec.track_seconds.append(seconds)
+    else:
+        rec.seconds.append(seconds)
+        rec.counts.append(n_gaussians)
     rec.poses.append(pose)
-    rec.views.append(MappedView.of(frame))
+    rec.views.append(MappedView.of(frame, mapped=n_gaussians is not None))
     if frame.pose is not None:
         rec.source_poses.append(frame.pose)
     if frame.gt_pose is not None:
@@ -336,7 +371,9 @@ def _stats(setup: RunSetup, rec: LoopRecord) -> dict[str, Any]:
                 "update_seconds_per_frame": float(np.mean(rec.seconds)) if rec.seconds else None}  # fmt: skip
     secs = prev.get("seconds_sum", 0.0) + sum(rec.seconds)
     n = setup.state.frames_mapped
-    return {"frames_mapped": n, "frames_held_out": rec.held_out, "seconds_sum": secs,
+    tracked = int(prev.get("frames_tracked", setup.mapped_before)) + rec.frames_tracked
+    return {"frames_mapped": n, "frames_tracked": tracked, "frames_held_out": rec.held_out,
+            "seconds_sum": secs,
             "seconds_per_frame": secs / n if n else None,
             "n_keyframes": len(setup.state.keyframes)}  # fmt: skip
 
@@ -353,11 +390,16 @@ class RunResult:
     frames_seen: int
     frames_mapped: int
     frames_held_out: int
+    frames_tracked: int
+    """Frames of this run and the map it resumed (held out excluded), mapped or only tracked
+    (``mapping.frames: keyframes``)."""
     n_gaussians: int
     n_objects: int
     objects_by_label: dict[str, int]
     seconds_per_frame: float
     """Mean wall time of mapping a frame (perception, tracking and mapping; not the source)."""
+    seconds_per_tracked_frame: float
+    """Mean wall time of a frame that was tracked but not mapped (NaN when there were none)."""
     seconds_total: float
     peak_rss_mb: float
     graph_built: bool
@@ -401,6 +443,9 @@ def run_mapping(
     return RunResult(
         map_dir=out, frames_seen=state.frames_seen, frames_mapped=state.frames_mapped,
         frames_held_out=rec.held_out, n_gaussians=len(state.gaussians),
+        frames_tracked=int(_stats(setup, rec)["frames_tracked"]),
+        seconds_per_tracked_frame=float(np.mean(rec.track_seconds)) if rec.track_seconds
+        else math.nan,
         n_objects=len(state.objects), objects_by_label=dict(sorted(by_label.items())),
         seconds_per_frame=float(np.mean(rec.seconds)) if rec.seconds else math.nan,
         seconds_total=time.perf_counter() - t_start, peak_rss_mb=peak_rss_mb(),
@@ -479,6 +524,8 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
     return {
         "map": str(res.map_dir), "frames_seen": res.frames_seen,
         "frames_mapped": res.frames_mapped, "frames_held_out": res.frames_held_out,
+        "frames_tracked": res.frames_tracked,
+        "seconds_per_tracked_frame": res.seconds_per_tracked_frame,
         "n_gaussians": res.n_gaussians, "n_objects": res.n_objects,
         "objects_by_label": res.objects_by_label, "seconds_per_frame": res.seconds_per_frame,
         "seconds_total": res.seconds_total, "peak_rss_mb": res.peak_rss_mb,

@@ -8,8 +8,9 @@
     MAP/config.yaml           the resolved run config (the manifest holds the same data)
     MAP/keyframes.npz         optional: the mapper's keyframes, so that ``gsg run --resume`` picks
                               up where it stopped (not needed to use the map)
-    MAP/trajectory.txt        the pose each mapped frame was mapped with (TUM format), with
-    MAP/views.json            the camera, source frame and visit of each of its lines, and
+    MAP/trajectory.txt        the pose of each frame the runs tracked (TUM format): the pose a
+                              mapped frame was mapped with, with
+    MAP/views.json            the camera, source frame, visit and mapped flag of each line, and
     MAP/trajectory_gt.txt     the true poses of the lines that have one (TUM format)
 
 A save builds the whole directory beside MAP and swaps it in (gsg_core.io.atomic.atomic_replace_dir),
@@ -385,15 +386,18 @@ class MappedView:
     camera: Camera
     true_pose: np.ndarray | None = None
     """[4,4] true camera-to-world pose, where the source has one."""
+    mapped: bool = True
+    """The frame was mapped (False: only tracked, ``mapping.frames: keyframes``)."""
 
     @classmethod
-    def of(cls, frame: Frame) -> MappedView:
-        return cls(int(frame.index), float(frame.timestamp), frame.camera, frame.gt_pose)
+    def of(cls, frame: Frame, mapped: bool = True) -> MappedView:
+        return cls(int(frame.index), float(frame.timestamp), frame.camera, frame.gt_pose, mapped)
 
 
 @dataclass
 class MapTrajectory:
-    """The poses a map's frames were mapped with, one row per mapped frame in mapping order.
+    """The poses of a map's frames, one row per tracked frame in order: the pose a mapped frame
+    was mapped with, the tracked pose of a frame that was only tracked (``mapped`` False).
 
     A *visit* is one recording: ``gsg run`` and its resumes add rows to the last visit, each
     ``gsg update`` starts a new one (its frames are numbered from 0 again in its own source)."""
@@ -413,6 +417,12 @@ class MapTrajectory:
     """The distinct cameras of the rows."""
     true_poses: np.ndarray
     """[N,4,4] float64 true poses, NaN in the rows whose source had none."""
+    mapped: np.ndarray | None = None
+    """[N] bool: the rows whose frame was mapped (None: all of them)."""
+
+    def __post_init__(self) -> None:
+        if self.mapped is None:
+            self.mapped = np.ones(len(self.timestamps), dtype=bool)
 
     def __len__(self) -> int:
         return len(self.timestamps)
@@ -473,6 +483,7 @@ def extend_trajectory(base: MapTrajectory | None, views: list[MappedView],
         visits=np.concatenate([base.visits, np.full(len(views), visit)]).astype(np.int64),
         camera_ids=np.concatenate([base.camera_ids, ids]).astype(np.int64), cameras=cameras,
         true_poses=np.concatenate([base.true_poses, np.stack(true)]),
+        mapped=np.concatenate([base.mapped, [v.mapped for v in views]]).astype(bool),
     )  # fmt: skip
 
 
@@ -537,7 +548,8 @@ def trajectory_files(traj: MapTrajectory | None) -> dict[str, str]:
              "height": c.height} for c in traj.cameras]  # fmt: skip
     has = traj.has_true
     views = {"cameras": cams, "frame": traj.frames.tolist(), "visit": traj.visits.tolist(),
-             "camera": traj.camera_ids.tolist(), "true_pose": has.tolist()}  # fmt: skip
+             "camera": traj.camera_ids.tolist(), "true_pose": has.tolist(),
+             "mapped": traj.mapped.tolist()}  # fmt: skip
     body = ",\n".join(f" {json.dumps(k)}: {json.dumps(v)}" for k, v in views.items())
     out = {TRAJECTORY: tum_text(traj.timestamps, traj.poses), VIEWS: "{\n" + body + "\n}\n"}
     if has.any():
@@ -574,10 +586,12 @@ def _read_views(p: Path, n: int) -> tuple[dict, list[Camera]]:
             cameras.append(Camera(*(float(c[k]) for k in keys[:4]), c["width"], c["height"]))
         except ShapeError as exc:
             raise MapFormatError(f"{p}: camera #{i}: {exc}") from None
-    flags = views.get("true_pose")
-    if not isinstance(flags, list) or len(flags) != n or not all(isinstance(f, bool) for f in flags):
-        raise MapFormatError(f"{p}: 'true_pose' must be a list of {n} booleans (one per line of "
-                             f"{TRAJECTORY})")  # fmt: skip
+    for key in ("true_pose", "mapped"):
+        flags = views.get(key, [True] * n if key == "mapped" else None)  # (mapped: optional)
+        if not isinstance(flags, list) or len(flags) != n or not all(isinstance(f, bool)
+                                                                     for f in flags):  # fmt: skip
+            raise MapFormatError(f"{p}: '{key}' must be a list of {n} booleans (one per line of "
+                                 f"{TRAJECTORY})")  # fmt: skip
     return views, cameras
 
 
@@ -615,4 +629,5 @@ def read_trajectory(path: str | Path) -> MapTrajectory | None:
                                  f"{int(has.sum())} lines of {TRAJECTORY} as having a true pose "
                                  "(the timestamps must be those lines')")  # fmt: skip
         true[has] = gt_poses
-    return MapTrajectory(stamps, poses, frames, visits, cam_ids, cameras, true)
+    mapped = np.array(views.get("mapped", [True] * n), dtype=bool).reshape(n)
+    return MapTrajectory(stamps, poses, frames, visits, cam_ids, cameras, true, mapped)

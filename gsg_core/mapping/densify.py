@@ -10,12 +10,18 @@ the median of |D_obs - D_rend| over valid pixels with S >= tau_S (where the map 
 the view; when there are none, only the silhouette test applies). Optionally (gsg, off in the
 paper) also pixels whose rendered colour is off by more than a threshold (mean absolute error).
 
-Seeding: one Gaussian per new pixel on a grid of every ``subsample``-th pixel in x and y (offset
-chosen per frame so that successive frames fill different pixels): centre = the pixel centre
-back-projected to its observed depth, colour = the pixel's colour, opacity 0.5, radius =
-radius_scale x subsample x depth / f with f = (fx + fy)/2 (one pixel's footprint times the grid
-step), object id = the map object of the detection covering the pixel (0 = background), instance
-feature = that id's codebook colour.
+Seeding: one Gaussian per new pixel on a grid of every s-th pixel in x and y (offset chosen per
+frame so that successive frames fill different pixels): centre = the pixel centre back-projected
+to its observed depth, colour = the pixel's colour, opacity 0.5, radius = radius_scale x s x
+depth / f with f = (fx + fy)/2 (one pixel's footprint times the grid step), object id = the map
+object of the detection covering the pixel (0 = background), instance feature = that id's
+codebook colour.
+
+The stride follows the image width (:func:`seed_stride`): s = max(subsample, W // seed_width),
+so a surface gets about as many Gaussians per image at 640x480 as at 320x240 (seed_width 320),
+each covering an s x s pixel block, and the map's cost no longer grows with the sensor's pixels
+alone. The sample is one pixel of the block (colour and depth as observed there); the
+optimisation then fits the Gaussians to the full-resolution images.
 """
 
 from __future__ import annotations
@@ -104,6 +110,15 @@ def coarse_detail_mask(
     coarse = radius_rend > ratio * footprint_scale * depth_obs
     off = (color_rend - color_obs).abs().mean(-1) > color_error
     return coarse & off & (depth_obs > 0)
+
+
+def seed_stride(width: int, subsample: int = 1, seed_width: int = 0) -> int:
+    """The seeding grid step for an image ``width`` pixels wide (rule in the module docstring):
+    max(subsample, width // seed_width), or ``subsample`` when seed_width is 0; at least 1."""
+    s = max(int(subsample), 1)
+    if seed_width > 0:
+        s = max(s, int(width) // int(seed_width))
+    return s
 
 
 def subsample_grid(

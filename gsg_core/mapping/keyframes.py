@@ -1,6 +1,18 @@
-"""Keyframes: stored views that the mapping optimisation revisits, and their selection.
+"""Keyframes: which frames of a stream are mapped, the stored views the mapping optimisation
+revisits, and their selection.
 
-A keyframe is added every n-th mapped frame. For each new frame, the m keyframes to optimise with
+Which frames are mapped (``mapping.frames: keyframes``; :class:`MappingGate`): every frame is
+tracked, and a frame is mapped when, against the last mapped frame,
+
+- the camera centre moved more than ``keyframe_translation`` metres, or
+- the camera turned more than ``keyframe_rotation`` degrees (angle of the relative rotation), or
+- less than ``keyframe_overlap`` of the frame's back-projected depth grid (see :func:`overlap`)
+  lands inside the last mapped view, in front of it (occlusion is not tested), or
+- ``keyframe_max_gap`` frames have passed since it (a still camera in a changing room),
+
+and the first frame is always mapped. Each test with threshold 0 is off.
+
+A stored keyframe is added every n-th mapped frame. For each new frame, the m keyframes to optimise with
 are chosen by overlap with the current view and recency: the most recent keyframe always (it holds
 the freshest geometry near the current one), the other m - 1 by decreasing overlap, where overlap =
 fraction of the current frame's back-projected depth points (a subsampled grid) that land inside
@@ -9,6 +21,7 @@ the keyframe's image in front of its camera. Keyframes with no overlap are never
 
 from __future__ import annotations
 
+import math
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from gsg_core.errors import MapFormatError, ShapeError
+from gsg_core.geometry import rotation_angle_np
 from gsg_core.types import Camera
 
 
@@ -52,17 +66,88 @@ def backproject_grid(
 
 def overlap(points_w: np.ndarray, kf: Keyframe) -> float:
     """Fraction of ``points_w`` [M,3] that project inside ``kf``'s image, in front of it."""
+    return view_overlap(points_w, kf.pose, kf.camera)
+
+
+def view_overlap(points_w: np.ndarray, pose: np.ndarray, camera: Camera) -> float:
+    """Fraction of ``points_w`` [M,3] that project inside the image of ``camera`` at ``pose``
+    ([4,4] camera-to-world), in front of it; 0 for no points."""
     if len(points_w) == 0:
         return 0.0
-    R, t = kf.pose[:3, :3], kf.pose[:3, 3]
+    R, t = pose[:3, :3], pose[:3, 3]
     pc = (points_w - t) @ R  # world -> camera: R^T (p - t)
     z = pc[:, 2]
     front = z > 1e-6
     zs = np.where(front, z, 1.0)
-    u = kf.camera.fx * pc[:, 0] / zs + kf.camera.cx
-    v = kf.camera.fy * pc[:, 1] / zs + kf.camera.cy
-    inside = front & (u >= 0) & (u < kf.camera.width) & (v >= 0) & (v < kf.camera.height)
+    u = camera.fx * pc[:, 0] / zs + camera.cx
+    v = camera.fy * pc[:, 1] / zs + camera.cy
+    inside = front & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
     return float(inside.mean())
+
+
+def pose_change(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(distance between the camera centres, metres; angle of the relative rotation, degrees)
+    of two [4,4] camera-to-world poses."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    dist = float(np.linalg.norm(b[:3, 3] - a[:3, 3]))
+    return dist, math.degrees(rotation_angle_np(a[:3, :3].T @ b[:3, :3]))
+
+
+@dataclass(frozen=True)
+class GateRule:
+    """Thresholds of :class:`MappingGate` (module docstring); 0 switches a test off."""
+
+    translation: float = 0.0
+    """Metres the camera centre moves."""
+    rotation: float = 0.0
+    """Degrees the camera turns."""
+    overlap: float = 0.0
+    """Map when the overlap with the last mapped view is below this fraction."""
+    max_gap: int = 0
+    """Map at least every this many frames."""
+
+
+class MappingGate:
+    """Decides frame by frame whether a tracked frame is mapped (rule in the module docstring).
+
+    ``decide`` says why a frame is mapped (``"first"``, ``"moved"``, ``"turned"``, ``"overlap"``,
+    ``"gap"``) or None; ``mapped`` records a frame that was. With ``rule`` None every frame is
+    mapped (``"all"``)."""
+
+    def __init__(self, rule: GateRule | None) -> None:
+        self.rule = rule
+        self.last: tuple[int, np.ndarray, Camera] | None = None
+        """(frame index, pose, camera) of the last mapped frame."""
+        self.reasons: dict[str, int] = {}
+        """How many frames were mapped for each reason."""
+
+    def decide(self, index: int, pose: np.ndarray, depth: np.ndarray,
+               camera: Camera) -> str | None:  # fmt: skip
+        """Why frame ``index`` seen from ``pose`` ([4,4] camera-to-world) with ``depth`` ([H,W]
+        metres, 0 = invalid) is mapped, or None when it is only tracked."""
+        r = self.rule
+        if r is None:
+            return "all"
+        if self.last is None:
+            return "first"
+        last_index, last_pose, last_cam = self.last
+        dist, angle = pose_change(last_pose, pose)
+        if r.translation > 0 and dist > r.translation:
+            return "moved"
+        if r.rotation > 0 and angle > r.rotation:
+            return "turned"
+        if r.overlap > 0:
+            pts = backproject_grid(depth, camera, np.asarray(pose, np.float64))
+            if len(pts) and view_overlap(pts, last_pose, last_cam) < r.overlap:
+                return "overlap"
+        if r.max_gap > 0 and index - last_index >= r.max_gap:
+            return "gap"
+        return None
+
+    def mapped(self, index: int, pose: np.ndarray, camera: Camera, reason: str) -> None:
+        """Record that frame ``index`` was mapped from ``pose`` (for ``reason``)."""
+        self.last = (index, np.asarray(pose, np.float64).copy(), camera)
+        self.reasons[reason] = self.reasons.get(reason, 0) + 1
 
 
 def select_keyframes(

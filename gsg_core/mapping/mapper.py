@@ -6,7 +6,8 @@
    masks goes to the smallest mask; small fragments are dropped);
 2. 3D-2D association against the map's objects rendered into the view (gsg_core.mapping.association);
 3. fusion into the matched objects (running-mean feature, label histogram) or new objects;
-4. densification where the map does not explain the view (gsg_core.mapping.densify);
+4. densification where the map does not explain the view, seeded on a pixel grid whose stride
+   follows the image width (gsg_core.mapping.densify);
 5. optimisation of colour + depth + instance-feature losses over the current frame and m keyframes
    chosen by overlap and recency (gsg_core.mapping.losses, gsg_core.mapping.keyframes);
 6. pruning of near-transparent and oversized Gaussians;
@@ -36,9 +37,10 @@ from gsg_core.mapping.densify import (
     frame_offset,
     new_pixel_mask,
     seed_gaussians,
+    seed_stride,
     subsample_grid,
 )
-from gsg_core.mapping.keyframes import Keyframe, select_keyframes
+from gsg_core.mapping.keyframes import GateRule, Keyframe, select_keyframes
 from gsg_core.mapping.losses import LossTerms, mapping_loss
 from gsg_core.mapping.masks import MaskCleanConfig, clean_detections
 from gsg_core.mapping.optim import SelectiveAdam
@@ -137,7 +139,13 @@ class MappingConfig:
     rendered depth sum w_i z_i starts far too short: depth L1 4.2 cm vs 2.7 cm at 0.9 on the
     first 16 frames)."""
     radius_scale: float = 1.0
-    """New radius = this x subsample x depth / focal length."""
+    """New radius = this x the seeding stride x depth / focal length."""
+    seed_width: int = 320
+    """Seeding resolution: new Gaussians are seeded on a pixel grid of stride
+    s = max(``subsample``, image width // this) (gsg_core.mapping.densify.seed_stride: 1 at
+    320x240, 2 at 640x480), each with the radius of an s-pixel footprint, so a frame seeds about
+    as many Gaussians at 640x480 as at 320x240 and still covers the image; the losses use the
+    full-resolution images. 0 = stride ``subsample`` at any size."""
     prune_opacity: float = 0.005
     """Gaussians with opacity below this are removed after each frame's optimisation."""
     prune_max_radius: float = 0.25
@@ -145,6 +153,27 @@ class MappingConfig:
     frustum_margin: float = 0.1
     """Gaussians whose centre projects within this fraction beyond the image border of any
     optimised view take part in that frame's optimisation; the others stay fixed."""
+    frames: str = "auto"
+    """Which tracked frames are mapped: ``all``; ``keyframes``, only the frames that add view
+    (gsg_core.mapping.keyframes.MappingGate: moved more than ``keyframe_translation``, turned
+    more than ``keyframe_rotation``, overlap with the last mapped view below
+    ``keyframe_overlap``, or ``keyframe_max_gap`` frames since it); ``auto``, ``keyframes`` for a
+    live source (a camera streaming in real time, gsg_core.interfaces.source_is_live) and
+    ``all`` for datasets and recordings. Every frame is tracked and has its pose in the map's
+    trajectory.txt either way."""
+    keyframe_translation: float = 0.05
+    """``frames: keyframes``: map a frame whose camera centre is more than this many metres from
+    the last mapped frame's (0 = off)."""
+    keyframe_rotation: float = 5.0
+    """``frames: keyframes``: map a frame turned by more than this many degrees from the last
+    mapped frame (0 = off). A hand-held 30 Hz camera (7-Scenes) turns about 0.7 degrees and
+    moves about 5 mm a frame: every 7th frame or so."""
+    keyframe_overlap: float = 0.9
+    """``frames: keyframes``: map a frame when less than this fraction of its back-projected
+    depth grid lands inside the last mapped view (0 = off)."""
+    keyframe_max_gap: int = 30
+    """``frames: keyframes``: map at least every this many frames, so a still camera still sees
+    the room change (0 = off)."""
     holdout_every: int = 0
     """Leave every k-th frame (indices k-1, 2k-1, ...) out of mapping for held-out evaluation;
     0 = map every frame."""
@@ -176,12 +205,17 @@ class MappingConfig:
             raise ConfigError(
                 f"mapping.final_views must be 'all' or 'keyframes', got {self.final_views!r}"
             )
+        if self.frames not in ("all", "keyframes", "auto"):
+            raise ConfigError(
+                f"mapping.frames must be 'all', 'keyframes' or 'auto', got {self.frames!r}"
+            )
         if self.final_max_views < 1:
             raise ConfigError(f"mapping.final_max_views must be >= 1, got {self.final_max_views}")
         for name in ("iterations", "iterations_first", "n_keyframes", "max_frames",
                      "checkpoint_every", "final_iterations", "prefetch_frames", "visible_pixels",
                      "w_color", "w_depth", "w_feature", "color_error_threshold",
-                     "detail_radius_ratio", "detail_color_error", "frustum_margin"):  # fmt: skip
+                     "detail_radius_ratio", "detail_color_error", "frustum_margin", "seed_width",
+                     "keyframe_translation", "keyframe_rotation", "keyframe_max_gap"):  # fmt: skip
             if not getattr(self, name) >= 0 or not math.isfinite(getattr(self, name)):
                 raise ConfigError(f"mapping.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("lr_means", "lr_log_radii", "lr_opacity_logits", "lr_colors", "lr_features",
@@ -189,11 +223,19 @@ class MappingConfig:
             if not getattr(self, name) > 0 or not math.isfinite(getattr(self, name)):
                 raise ConfigError(f"mapping.{name} must be > 0, got {getattr(self, name)}")
         for name in ("sim_threshold", "extend_overlap", "extend_sim", "silhouette_threshold",
-                     "l1_weight"):  # fmt: skip
+                     "l1_weight", "keyframe_overlap"):  # fmt: skip
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"mapping.{name} must be in [0, 1], got {getattr(self, name)}")
         if not 0.0 <= self.prune_opacity < 1.0:
             raise ConfigError(f"mapping.prune_opacity must be in [0, 1), got {self.prune_opacity}")
+
+    def gate_rule(self, live: bool) -> GateRule | None:
+        """The rule that picks the mapped frames (None: every frame), ``frames: auto`` resolved
+        for a source that is ``live`` or not."""
+        if self.frames == "all" or (self.frames == "auto" and not live):
+            return None
+        return GateRule(self.keyframe_translation, self.keyframe_rotation,
+                        self.keyframe_overlap, self.keyframe_max_gap)  # fmt: skip
 
     def learning_rates(self) -> dict[str, float]:
         return {"means": self.lr_means, "log_radii": self.lr_log_radii,
@@ -464,15 +506,16 @@ class Mapper:
         new = new_pixel_mask(rend["silhouette"], rend["depth"], depth, cfg.silhouette_threshold,
                              cfg.depth_error_factor, rend["color"], rgb,
                              cfg.color_error_threshold)  # fmt: skip
+        stride = seed_stride(cam.width, cfg.subsample, cfg.seed_width)
         if cfg.detail_radius_ratio > 0 and rend["radius"] is not None:
             f = 0.5 * (cam.fx + cam.fy)
-            new |= coarse_detail_mask(rend["radius"], depth, cfg.radius_scale * cfg.subsample / f,
+            new |= coarse_detail_mask(rend["radius"], depth, cfg.radius_scale * stride / f,
                                       cfg.detail_radius_ratio, rend["color"], rgb,
                                       cfg.detail_color_error)  # fmt: skip
-        grid = subsample_grid(hw, cfg.subsample, frame_offset(frame.index, cfg.subsample, cfg.seed))
+        grid = subsample_grid(hw, stride, frame_offset(frame.index, stride, cfg.seed))
         seeded = seed_gaussians(rgb, depth, new & grid, torch.from_numpy(pixel_ids), cam, pose_t,
                                 opacity=cfg.init_opacity, radius_scale=cfg.radius_scale,
-                                subsample=cfg.subsample)  # fmt: skip
+                                subsample=stride)  # fmt: skip
         first = len(st.gaussians) == 0
         st.gaussians = st.gaussians.cat(seeded)
         rep.n_added = len(seeded)

@@ -196,6 +196,8 @@ class RealSenseSource:
         self.native, self.dist = camera_from_profile(color_profile)
         self.align = rs.align(rs.stream.color)
         self.name = name
+        self.live = False
+        """Frames arrive in real time from a camera (gsg_core.interfaces.source_is_live)."""
         self.ended = ended
         self._stop = stop
         self.skips = SkipLog()
@@ -481,7 +483,9 @@ def _start_pipeline(cfg: RealSenseConfig, path: Path | None) -> RealSenseSource:
 
 def open_live(cfg: RealSenseConfig) -> RealSenseSource:
     """Start the camera (``serial`` or the first one) with colour and depth at the configured size."""
-    return _start_pipeline(cfg, None)
+    source = _start_pipeline(cfg, None)
+    source.live = True
+    return source
 
 
 def _start_sensors(cfg: RealSenseBagConfig, path: Path) -> RealSensePlayback:
