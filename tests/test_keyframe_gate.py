@@ -28,6 +28,11 @@ def yaw(deg: float, x: float = 0.0) -> np.ndarray:
     return T
 
 
+def thresholds(translation: float = 0.0, rotation: float = 0.0, overlap: float = 0.0,
+               max_gap: int = 0) -> GateRule:  # fmt: skip
+    return GateRule(translation, rotation, overlap, max_gap)
+
+
 def run_gate(rule: GateRule | None, poses: list[np.ndarray],
              depth: np.ndarray | None = None) -> list[tuple[int, str]]:  # fmt: skip
     gate = MappingGate(rule)
@@ -49,13 +54,13 @@ def test_pose_change_by_hand() -> None:
 def test_translation_rule_maps_every_third_centimetre_step() -> None:
     poses = [yaw(0, x=0.01 * i) for i in range(10)]
     # 2.5 cm threshold, 1 cm a frame: frames 3, 6, 9 are the first more than 2.5 cm on
-    assert run_gate(GateRule(translation=0.025), poses) == [
+    assert run_gate(thresholds(translation=0.025), poses) == [
         (0, "first"), (3, "moved"), (6, "moved"), (9, "moved")]  # fmt: skip
 
 
 def test_rotation_rule_counts_from_the_last_mapped_frame() -> None:
     poses = [yaw(2.0 * i) for i in range(8)]
-    assert run_gate(GateRule(translation=0.5, rotation=5.0), poses) == [
+    assert run_gate(thresholds(translation=0.5, rotation=5.0), poses) == [
         (0, "first"), (3, "turned"), (6, "turned")]  # fmt: skip
 
 
@@ -63,15 +68,15 @@ def test_overlap_rule_by_hand() -> None:
     # plane at 2 m, the 8-pixel grid's columns at u = 0.5, 8.5, ..., 56.5 (x = (u - 32) / 32 m);
     # moved 0.5 m sideways, the columns u >= 48 land beyond x = 1 m: overlap 6/8 = 0.75
     poses = [yaw(0), yaw(0, x=0.5)]
-    assert run_gate(GateRule(overlap=0.8), poses) == [(0, "first"), (1, "overlap")]
-    assert run_gate(GateRule(overlap=0.7), poses) == [(0, "first")]
+    assert run_gate(thresholds(overlap=0.8), poses) == [(0, "first"), (1, "overlap")]
+    assert run_gate(thresholds(overlap=0.7), poses) == [(0, "first")]
 
 
 def test_a_still_camera_is_mapped_every_max_gap_frames() -> None:
     poses = [yaw(0)] * 9
-    assert run_gate(GateRule(0.05, 5.0, 0.9, max_gap=4), poses) == [
+    assert run_gate(thresholds(0.05, 5.0, 0.9, max_gap=4), poses) == [
         (0, "first"), (4, "gap"), (8, "gap")]  # fmt: skip
-    assert run_gate(GateRule(0.05, 5.0, 0.9), poses) == [(0, "first")]
+    assert run_gate(thresholds(0.05, 5.0, 0.9), poses) == [(0, "first")]
 
 
 def test_all_maps_every_frame_and_auto_follows_the_source() -> None:
@@ -149,23 +154,17 @@ def test_a_keyframe_run_maps_fewer_frames_and_keeps_every_pose(tmp_path, caplog)
     assert saved.manifest.stats["frames_mapped"] == len(want)
 
 
-class _Camera:
-    """A live source (``live = True``) whose camera does not move."""
+class _Camera(list):
+    """A live source (``live = True``) of unknown length: frames of a camera that does not move."""
 
     live = True
-
-    def __init__(self, frames) -> None:
-        self._frames = frames
 
     def __len__(self) -> int:
         return -1
 
-    def __iter__(self):
-        return iter(self._frames)
-
     @property
     def camera(self):
-        return self._frames[0].camera
+        return self[0].camera
 
 
 def test_a_live_source_maps_keyframes_by_default(tmp_path) -> None:

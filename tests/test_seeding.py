@@ -49,3 +49,20 @@ def test_sensor_resolution_seeds_like_half_resolution_and_covers_the_image(rende
     # the same grid with one pixel's footprint leaves the image half covered between seeds
     _, sil_thin = seed_one_frame(renderer, 640, 480, radius_scale=0.5)
     assert (sil_thin >= 0.95).mean() < 0.5
+
+
+def test_downscaled_view_by_hand() -> None:
+    from gsg_core.mapping.mapper import View, loss_scale
+    from gsg_core.types import Camera
+
+    cam = Camera(100.0, 90.0, 3.0, 2.0, 6, 4)
+    rgb = torch.arange(6 * 4 * 3, dtype=torch.float32).reshape(4, 6, 3)
+    depth = torch.arange(24, dtype=torch.float32).reshape(4, 6)
+    v = View(rgb, depth, torch.eye(4), rgb.clone(), cam).downscaled(2)
+    assert (v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) == (50.0, 45.0, 1.5, 1.0)
+    assert (v.camera.width, v.camera.height) == (3, 2) and v.depth.shape == (2, 3)
+    torch.testing.assert_close(v.rgb[1, 2], rgb[2:4, 4:6].mean(dim=(0, 1)))  # area average
+    assert v.depth[1, 2] == depth[3, 5] and torch.equal(v.feature[0, 0], rgb[1, 1])  # a pixel
+    # a pixel centre keeps its ray: full-res (5.5, 3.5) is the shrunk (2.75, 1.75)
+    assert (5.5 - cam.cx) / cam.fx == (2.75 - v.camera.cx) / v.camera.fx
+    assert [loss_scale(w, 320) for w in (320, 321, 640)] == [1, 2, 2] and loss_scale(640, 0) == 1

@@ -97,13 +97,13 @@ def pose_change(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
 class GateRule:
     """Thresholds of :class:`MappingGate` (module docstring); 0 switches a test off."""
 
-    translation: float = 0.0
+    translation: float
     """Metres the camera centre moves."""
-    rotation: float = 0.0
+    rotation: float
     """Degrees the camera turns."""
-    overlap: float = 0.0
+    overlap: float
     """Map when the overlap with the last mapped view is below this fraction."""
-    max_gap: int = 0
+    max_gap: int
     """Map at least every this many frames."""
 
 

@@ -146,6 +146,12 @@ class MappingConfig:
     320x240, 2 at 640x480), each with the radius of an s-pixel footprint, so a frame seeds about
     as many Gaussians at 640x480 as at 320x240 and still covers the image; the losses use the
     full-resolution images. 0 = stride ``subsample`` at any size."""
+    loss_width: int = 0
+    """0: the optimisation (per frame and final pass) renders its views at the images' full
+    resolution. > 0: at most this wide, the images shrunk by the whole factor
+    k = ceil(width / this) (colour area-averaged, depth and instance ids the centre pixel of each
+    k x k block; View.downscaled): about k^2 times fewer rendered pixels a step, at a loss of
+    detail finer than k pixels."""
     prune_opacity: float = 0.005
     """Gaussians with opacity below this are removed after each frame's optimisation."""
     prune_max_radius: float = 0.25
@@ -214,7 +220,7 @@ class MappingConfig:
         for name in ("iterations", "iterations_first", "n_keyframes", "max_frames",
                      "checkpoint_every", "final_iterations", "prefetch_frames", "visible_pixels",
                      "w_color", "w_depth", "w_feature", "color_error_threshold",
-                     "detail_radius_ratio", "detail_color_error", "frustum_margin", "seed_width",
+                     "detail_radius_ratio", "detail_color_error", "frustum_margin", "seed_width", "loss_width",
                      "keyframe_translation", "keyframe_rotation", "keyframe_max_gap"):  # fmt: skip
             if not getattr(self, name) >= 0 or not math.isfinite(getattr(self, name)):
                 raise ConfigError(f"mapping.{name} must be >= 0, got {getattr(self, name)}")
@@ -303,6 +309,24 @@ class View:
     @classmethod
     def from_keyframe(cls, kf: Keyframe) -> View:
         return cls.make(kf.rgb, kf.depth, kf.pose, kf.object_ids, kf.camera)
+
+    def downscaled(self, k: int) -> View:
+        """The view shrunk by the whole factor ``k`` (the image cropped to a multiple of k):
+        colour area-averaged over each k x k block; depth and feature from the block's centre
+        pixel (never a blend of two surfaces); the camera resized to match."""
+        if k <= 1:
+            return self
+        h, w = self.depth.shape[0] // k, self.depth.shape[1] // k
+        rgb = self.rgb[: h * k, : w * k].reshape(h, k, w, k, 3).mean(dim=(1, 3))
+        c, cam = k // 2, self.camera  # (a crop from the top left: the intrinsics scale by 1/k)
+        cam = Camera(cam.fx / k, cam.fy / k, cam.cx / k, cam.cy / k, w, h)
+        return View(rgb.contiguous(), self.depth[c::k, c::k][:h, :w].contiguous(), self.pose,
+                    self.feature[c::k, c::k][:h, :w].contiguous(), cam)  # fmt: skip
+
+
+def loss_scale(width: int, loss_width: int) -> int:
+    """The factor ``mapping.loss_width`` shrinks a ``width``-pixel view by (1: full size)."""
+    return max(1, math.ceil(width / loss_width)) if loss_width > 0 else 1
 
 
 @dataclass
@@ -532,6 +556,7 @@ class Mapper:
         chosen = select_keyframes(st.keyframes, frame.depth, cam, pose, cfg.n_keyframes)
         views = [View(rgb, depth, pose_t, torch.from_numpy(instance_feature(pixel_ids)), cam)]
         views += [View.from_keyframe(k) for k in chosen]
+        views = [v.downscaled(loss_scale(v.camera.width, cfg.loss_width)) for v in views]
         rep.keyframes_used = [k.index for k in chosen]
         sel = frustum_subset(st.gaussians.means, views, cfg.frustum_margin)
         sel[: st.frozen_rows] = False  # an update's loaded map stays fixed
@@ -579,6 +604,7 @@ class Mapper:
         if n <= 0 or not records or len(st.gaussians) <= st.frozen_rows:
             return None
         views = [View.from_keyframe(k) for k in records]
+        views = [v.downscaled(loss_scale(v.camera.width, cfg.loss_width)) for v in views]
         idx = torch.arange(st.frozen_rows, len(st.gaussians))
         sub, terms = optimise(st.gaussians.select(idx), views, self.renderer, cfg, n,
                               cycle_all=True)  # fmt: skip
