@@ -146,10 +146,6 @@ class LoopRecord:
     frame, as ``poses`` (the map's trajectory.txt and views.json)."""
     mapped_by: dict[str, int] = field(default_factory=dict)
     """Mapped frames by the reason the gate mapped them (``all`` when every frame is)."""
-
-    @property
-    def frames_tracked(self) -> int:
-        return len(self.views)
     refine_seconds: float = 0.0
     events: list[ChangeEvent] | None = None
     """The run's change events (None when change detection is off)."""
@@ -157,6 +153,11 @@ class LoopRecord:
     graph_note: str = ""
     llm_error: LLMError | None = None
     """The classifier failed; the map was saved with the unclassified objects' categories null."""
+
+    @property
+    def frames_tracked(self) -> int:
+        """Frames tracked this run (mapped or not; held out excluded)."""
+        return len(self.views)
 
 
 # ---------------------------------------------------------------------------------------------

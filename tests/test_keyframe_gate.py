@@ -187,3 +187,22 @@ def test_a_live_source_maps_keyframes_by_default(tmp_path) -> None:
     comps.source = frames  # not live: every frame
     res = run_mapping(config, tmp_path / "dataset", components=comps)
     assert (res.frames_tracked, res.frames_mapped) == (5, 5)
+
+
+def test_views_json_mapped_flags_round_trip(tmp_path) -> None:
+    from gsg_core.errors import MapFormatError
+    from gsg_core.io.store import MappedView, extend_trajectory, read_trajectory, trajectory_files
+
+    views = [MappedView(i, i / 30, CAM, None, mapped=i % 3 == 0) for i in range(5)]
+    traj = extend_trajectory(None, views, [yaw(i) for i in range(5)], new_visit=False)
+    for name, text in trajectory_files(traj).items():
+        (tmp_path / name).write_text(text)
+    assert read_trajectory(tmp_path).mapped.tolist() == [True, False, False, True, False]
+    doc = json.loads((tmp_path / "views.json").read_text())
+    del doc["mapped"]  # a map written without the flags: every line was mapped
+    (tmp_path / "views.json").write_text(json.dumps(doc))
+    assert read_trajectory(tmp_path).mapped.tolist() == [True] * 5
+    doc["mapped"] = [True, 0, True, True, True]
+    (tmp_path / "views.json").write_text(json.dumps(doc))
+    with pytest.raises(MapFormatError, match="'mapped' must be a list of 5 booleans"):
+        read_trajectory(tmp_path)
