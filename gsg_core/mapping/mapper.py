@@ -173,7 +173,7 @@ class MappingConfig:
     keyframe_rotation: float = 5.0
     """``frames: keyframes``: map a frame turned by more than this many degrees from the last
     mapped frame (0 = off). A hand-held 30 Hz camera (7-Scenes) turns about 0.7 degrees and
-    moves about 5 mm a frame: every 7th frame or so."""
+    moves about 5 mm a frame; with the overlap test about every 6th frame is mapped."""
     keyframe_overlap: float = 0.9
     """``frames: keyframes``: map a frame when less than this fraction of its back-projected
     depth grid lands inside the last mapped view (0 = off)."""
