@@ -134,6 +134,9 @@ class LoopRecord:
     """Wall time of each mapped frame (tracking, change detection, perception, mapping)."""
     track_seconds: list[float] = field(default_factory=list)
     """Wall time of each frame that was tracked but not mapped."""
+    cpu_seconds: list[float] = field(default_factory=list)
+    """CPU time of the process (all its threads, the read-ahead included) over each mapped
+    frame: a cost that a machine loaded by other work inflates less than the wall time."""
     counts: list[int] = field(default_factory=list)
     """Map size after each mapped frame."""
     poses: list[np.ndarray] = field(default_factory=list)
@@ -220,7 +223,7 @@ def _map_frames(config: RunConfig, out: Path, comps: Components, setup: RunSetup
         if setup.hold_out and is_held_out(frame.index, mcfg.holdout_every):
             rec.held_out += 1
             continue
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rgb, depth = frame_tensors(frame)
         pose = tracker.track(frame, state.gaussians, rgb, depth)
         reason = gate.decide(frame.index, pose, frame.depth, frame.camera)
@@ -235,6 +238,7 @@ def _map_frames(config: RunConfig, out: Path, comps: Components, setup: RunSetup
         if setup.changes is not None:
             setup.changes.after_frame(state, frame, report)
         _record_frame(rec, frame, pose, report.n_gaussians, time.perf_counter() - t0)
+        rec.cpu_seconds.append(time.process_time() - c0)
         log.debug("frame %d: %d dets (%d matched, %d new), +%d -%d = %d Gaussians, loss %.4f, "
                   "%.2fs", report.index, report.n_detections, report.n_matched,
                   report.n_new_objects, report.n_added, report.n_pruned, report.n_gaussians,
@@ -401,6 +405,8 @@ class RunResult:
     """Mean wall time of mapping a frame (perception, tracking and mapping; not the source)."""
     seconds_per_tracked_frame: float
     """Mean wall time of a frame that was tracked but not mapped (NaN when there were none)."""
+    cpu_seconds_per_frame: float
+    """Mean CPU time of the process over a mapped frame (all threads, the read-ahead included)."""
     seconds_total: float
     peak_rss_mb: float
     graph_built: bool
@@ -447,6 +453,7 @@ def run_mapping(
         frames_tracked=int(_stats(setup, rec)["frames_tracked"]),
         seconds_per_tracked_frame=float(np.mean(rec.track_seconds)) if rec.track_seconds
         else math.nan,
+        cpu_seconds_per_frame=float(np.mean(rec.cpu_seconds)) if rec.cpu_seconds else math.nan,
         n_objects=len(state.objects), objects_by_label=dict(sorted(by_label.items())),
         seconds_per_frame=float(np.mean(rec.seconds)) if rec.seconds else math.nan,
         seconds_total=time.perf_counter() - t_start, peak_rss_mb=peak_rss_mb(),
@@ -527,6 +534,7 @@ def summary_dict(res: RunResult) -> dict[str, Any]:
         "frames_mapped": res.frames_mapped, "frames_held_out": res.frames_held_out,
         "frames_tracked": res.frames_tracked,
         "seconds_per_tracked_frame": res.seconds_per_tracked_frame,
+        "cpu_seconds_per_frame": res.cpu_seconds_per_frame,
         "n_gaussians": res.n_gaussians, "n_objects": res.n_objects,
         "objects_by_label": res.objects_by_label, "seconds_per_frame": res.seconds_per_frame,
         "seconds_total": res.seconds_total, "peak_rss_mb": res.peak_rss_mb,

@@ -139,6 +139,7 @@ def test_a_keyframe_run_maps_fewer_frames_and_keeps_every_pose(tmp_path, caplog)
     with caplog.at_level(logging.INFO, logger="gsg_core.run"):
         res = run_mapping(config, tmp_path / "m", components=comps)
     assert res.frames_tracked == n and res.frames_mapped == len(want)
+    assert res.cpu_seconds_per_frame > 0 and res.seconds_per_tracked_frame > 0
     assert f"tracked {n} frames, mapped {len(want)}" in caplog.text
     saved = load_map(tmp_path / "m")
     traj = saved.trajectory
