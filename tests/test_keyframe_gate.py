@@ -153,6 +153,15 @@ def test_a_keyframe_run_maps_fewer_frames_and_keeps_every_pose(tmp_path, caplog)
     assert [i for i, m in enumerate(views["mapped"]) if m] == want
     assert saved.manifest.stats["frames_tracked"] == n
     assert saved.manifest.stats["frames_mapped"] == len(want)
+    # eval recon: the mapped frames are the training views, the others are scored apart
+    from gsg_core.evaluation.recon import evaluate_recon
+    from gsg_core.io.map_render import mapped_poses, tracked_only_frames
+
+    rec = evaluate_recon(comps.renderer, saved.gaussians, comps.source, frames_seen=n,
+                         holdout_every=0, mapped_poses=mapped_poses(saved),
+                         tracked_only=tracked_only_frames(saved))  # fmt: skip
+    assert rec["train"]["frames"] == want
+    assert rec["tracked"]["frames"] == [i for i in range(n) if i not in want]
 
 
 class _Camera(list):

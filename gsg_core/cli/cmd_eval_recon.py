@@ -10,7 +10,8 @@ HELP = "reconstruction quality (PSNR, SSIM, depth L1) on training and held-out v
 DESCRIPTION = """Render the map from the pose of every frame it has seen and compare with the
 frames: the true pose where the source has one, else the pose the map mapped the frame with (its
 trajectory), else the source's; frames with none (held out from a stream without poses) are listed
-as no_pose. Held-out views are the frames left out of mapping (mapping.holdout_every). The images
+as no_pose. Held-out views are the frames left out of mapping (mapping.holdout_every); tracked
+views the frames a keyframe run tracked but did not map (mapping.frames). The images
 come from the source: the map's own (from its manifest) unless --source DIR (a Replica-layout
 folder) or -c/--set say otherwise; a source that is gone is an error naming it.
 
@@ -32,7 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from gsg_core.evaluation.recon import evaluate_recon
-    from gsg_core.io.map_render import map_config, mapped_poses, open_source
+    from gsg_core.io.map_render import map_config, mapped_poses, open_source, tracked_only_frames
     from gsg_core.io.store import load_map
     from gsg_core.pipeline import build_one
 
@@ -46,13 +47,15 @@ def run(args: argparse.Namespace) -> int:
     res = evaluate_recon(
         renderer, saved.gaussians, source, frames_seen=saved.manifest.frames_seen,
         holdout_every=config.mapping.holdout_every, train_every=args.train_every,
-        mapped_poses=mapped_poses(saved),
+        mapped_poses=mapped_poses(saved), tracked_only=tracked_only_frames(saved),
     )  # fmt: skip
     if args.json:
         emit_json({"map": str(args.map), **res})
         return 0
-    for name in ("train", "held_out"):
+    for name in ("train", "held_out", "tracked"):
         r = res[name]
+        if name == "tracked" and r["n_views"] == 0 and not r["no_pose"]:
+            continue  # every frame was mapped
         if r["no_pose"]:
             print(f"{name}: {len(r['no_pose'])} frames without a pose skipped")
         if r["n_views"] == 0:

@@ -9,8 +9,10 @@ map was made from true poses, else from the source's pose; a frame with no pose 
 view, then averaged over views (the 3DGS / SplaTAM convention); depth L1 is the mean absolute
 difference in metres over pixels with valid observed depth, averaged over views.
 
-Training views are the frames the map was built from (frames seen and not held out); held-out views
-are the frames the mapper skipped (``mapping.holdout_every``). LPIPS needs pretrained backbone
+Training views are the frames the map was built from (frames seen, not held out, and mapped);
+held-out views are the frames the mapper skipped (``mapping.holdout_every``); tracked views are
+the frames a keyframe run (``mapping.frames: keyframes``) tracked but did not map, rendered from
+their tracked pose: views between the keyframes, never optimised on. LPIPS needs pretrained backbone
 weights; it is computed only when the ``lpips`` package and its AlexNet weights are already on disk
 (no download, never random weights), otherwise reported as unavailable with the reason.
 """
@@ -19,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -178,16 +180,20 @@ def evaluate_recon(
     holdout_every: int,
     train_every: int = 1,
     mapped_poses: Mapping[int, np.ndarray] | None = None,
+    tracked_only: Collection[int] = (),
 ) -> dict[str, Any]:
     """Metrics on the training views (every ``train_every``-th of them) and on all held-out views
     among the first ``frames_seen`` frames of ``source``; ``mapped_poses`` (source frame index ->
-    [4,4]) are the poses the map mapped its frames with (module docstring)."""
+    [4,4]) are the poses the map mapped its frames with (module docstring); ``tracked_only``
+    the source frame indices among them that were tracked but not mapped (scored as
+    ``tracked``, not as training views)."""
     from gsg_core.mapping.mapper import is_held_out
 
     mapped = mapped_poses or {}
     ok, note = lpips_availability()
     model = _lpips_model() if ok else None
-    train, held = _ViewSet(), _ViewSet()
+    train, held, tracked = _ViewSet(), _ViewSet(), _ViewSet()
+    tracked_only = set(tracked_only)
     true_frame = True  # until a mapped frame shows otherwise (they come before held-out ones)
     k = 0
     for f in source:
@@ -198,6 +204,8 @@ def evaluate_recon(
             true_frame = seen
         if is_held_out(f.index, holdout_every):
             held.add(renderer, gaussians, f, model, mapped, true_frame)
+        elif f.index in tracked_only:
+            tracked.add(renderer, gaussians, f, model, mapped, true_frame)
         else:
             if k % max(train_every, 1) == 0:
                 train.add(renderer, gaussians, f, model, mapped, true_frame)
@@ -205,6 +213,7 @@ def evaluate_recon(
     return {
         "train": train.average().to_json(),
         "held_out": held.average().to_json(),
+        "tracked": tracked.average().to_json(),
         "lpips_available": ok,
         "lpips_note": note,
     }

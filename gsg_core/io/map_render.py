@@ -77,6 +77,16 @@ def mapped_poses(saved: Any) -> dict[int, np.ndarray]:
     return {int(traj.frames[r]): traj.poses[r] for r in rows}
 
 
+def tracked_only_frames(saved: Any) -> set[int]:
+    """Source frame indices of the map's last visit that were tracked but not mapped
+    (``mapping.frames: keyframes``); empty without a trajectory."""
+    traj = saved.trajectory
+    if traj is None:
+        return set()
+    rows = traj.rows(traj.last_visit)
+    return {int(traj.frames[r]) for r in rows if not traj.mapped[r]}
+
+
 def map_camera(saved: Any) -> Camera | None:
     """The camera of the map's last mapped frame (None without a trajectory)."""
     traj = saved.trajectory
