@@ -1,8 +1,8 @@
 """Ground truth of a scene: :class:`SceneObject`, :class:`SupportRelation`,
 :class:`SemanticPoints`, :class:`SceneChange`, :class:`RetrievalQuery` and
 :class:`SceneGroundTruth` (what a source with ground truth, e.g. the synthetic one, returns from
-``source.ground_truth()``), the support relations implied by the objects and the descriptive
-retrieval queries about a scene. The files that hold it are in :mod:`gsg_core.io.replica`.
+``source.ground_truth()``), the support relations implied by the objects and the retrieval
+queries about a scene (descriptive, affordance and negation). The files that hold it are in :mod:`gsg_core.io.replica`.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from typing import Literal
 import numpy as np
 
 from gsg_core.errors import ShapeError
+from gsg_core.graph.affordances import AFFORDANCES, affords
 from gsg_core.interfaces import CATEGORIES
 
 CHANGE_TYPES = ("disappear", "relocate", "appear")
@@ -131,7 +132,11 @@ class RetrievalQuery:
 
     query: str
     type: Literal["hierarchical", "simple"]
+    """hierarchical: it names a support relation ("on the sofa"); simple: it does not."""
     targets: list[int]
+    kind: Literal["descriptive", "affordance", "negation"] = "descriptive"
+    """What it asks for: a described object, a use ("something to sit on"), or either with an
+    exclusion ("... other than a stool")."""
 
 
 @dataclass
@@ -189,4 +194,55 @@ def make_queries(gt: SceneGroundTruth) -> list[RetrievalQuery]:
         by_label.setdefault(o.label, []).append(o.id)
     for label, ids in sorted(by_label.items()):
         out.append(RetrievalQuery(f"the {label}", "simple", sorted(ids)))
+    return out
+
+
+_NEGATION_TEMPLATES = ("{q} other than {x}", "{q} that is not {x}", "{q} except {x}", "{q}, not {x}")
+
+
+def _a(label: str) -> str:
+    return f"{'an' if label[:1] in 'aeiou' else 'a'} {label}"
+
+
+def make_language_queries(gt: SceneGroundTruth) -> list[RetrievalQuery]:
+    """The three query kinds of the DynamicGSG evaluation about a scene.
+
+    descriptive: :func:`make_queries`.
+    affordance: one request of each affordance (:data:`gsg_core.graph.affordances.AFFORDANCES`,
+    its requests taken in turn) that some object of the scene affords; the targets are all of
+    them ("something to sit on" -> every sofa and stool).
+    negation: for an affordance met by two or more labels, the request with each such label
+    excluded ("something to sit on other than a stool" -> the sofas); for an asset label whose
+    objects hold two or more labels, "something on the <asset> other than the <label>" for each
+    of those labels (-> the other objects on such assets). Targets are never empty.
+    """
+    out = make_queries(gt)
+    objs = gt.by_id()
+    for n, aff in enumerate(AFFORDANCES):
+        ids = sorted(o.id for o in gt.objects if affords(o.label, aff))
+        if not ids:
+            continue
+        request = aff.requests[n % len(aff.requests)]
+        out.append(RetrievalQuery(request, "simple", ids, "affordance"))
+        labels = sorted({objs[i].label for i in ids})
+        if len(labels) < 2:
+            continue
+        for m, x in enumerate(labels):
+            q = _NEGATION_TEMPLATES[(n + m) % len(_NEGATION_TEMPLATES)].format(q=request, x=_a(x))
+            rest = [i for i in ids if objs[i].label != x]
+            out.append(RetrievalQuery(q, "simple", rest, "negation"))
+    on: dict[str, list[SceneObject]] = {}
+    for o in gt.objects:
+        if o.parent is not None and o.parent in objs:
+            on.setdefault(objs[o.parent].label, []).append(o)
+    for m, (a, kids) in enumerate(sorted(on.items())):
+        labels = sorted({o.label for o in kids})
+        if len(labels) < 2:
+            continue
+        for j, x in enumerate(labels):
+            q = _NEGATION_TEMPLATES[(m + j) % len(_NEGATION_TEMPLATES)].format(
+                q=f"something on the {a}", x=f"the {x}"
+            )
+            rest = sorted(o.id for o in kids if o.label != x)
+            out.append(RetrievalQuery(q, "hierarchical", rest, "negation"))
     return out

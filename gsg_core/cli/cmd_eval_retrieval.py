@@ -15,15 +15,17 @@ from gsg_core.evaluation.retrieval import (
 from gsg_core.graph.retrieval import MODES, load_query_config, read_query_map
 from gsg_core.pipeline import build_one
 
-HELP = "retrieval recall (R@1, R@2, R@3) per query type and mode"
+HELP = "retrieval recall (R@1, R@2, R@3) per query kind, query type and mode"
 DESCRIPTION = """Evaluate text queries against a map.
 
 The queries file has one JSON object per line:
-  {"query": "the pillow on the sofa", "type": "hierarchical", "targets": [13]}
+  {"query": "the pillow on the sofa", "type": "hierarchical", "kind": "descriptive", "targets": [13]}
+kind: descriptive | affordance | negation (default descriptive); type: hierarchical | simple.
 Integer targets are map object ids, or ground-truth ids when --gt gives the ground-truth objects
 (instances/objects.json of a gsg synth scene; matched to map objects by label and box); string
 targets are labels. A mode the configured LLM cannot serve (llm with the offline 'rules') is
-reported as unavailable with the reason.
+reported as unavailable with the reason. The 'chance' row is the expected R@k of a random
+ranking of the map's located objects over the same queries.
 
 Example:
   gsg eval retrieval maps/demo --queries data/demo/queries.jsonl --gt data/demo/instances/objects.json --json
@@ -65,14 +67,40 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(report)
         return 0
-    print(f"{report['n_queries']} queries on {args.map}")
-    for mode, r in report["modes"].items():
+    print_report(report, str(args.map))
+    return 0
+
+
+def _cells(v: dict, ks: list[int]) -> str:
+    return " ".join(f"{v[f'R@{k}']:5.2f}" for k in ks)
+
+
+def print_report(report: dict, map_name: str) -> None:
+    """The per-kind table (one row per mode, then chance), then per-type rows and latency."""
+    ks = report["ks"]
+    print(f"{report['n_queries']} queries on {map_name} ({report['located_objects']} located "
+          f"objects; {report['queries_without_target_in_map']} queries without a target in it)")  # fmt: skip
+    groups = [*report["chance"]["by_kind"], "all"]
+    names = [f"{g} (n={_n(report['chance'], g)})" for g in groups]
+    widths = [max(len(n), 6 * len(ks) - 1) for n in names]
+    print(f"{'':<13} " + "  ".join(n.ljust(w) for n, w in zip(names, widths, strict=True)))
+    ks_head = " ".join(f"{f'R@{k}':>5}" for k in ks)
+    print(f"{'':<13} " + "  ".join(ks_head.ljust(w) for w in widths))
+    rows = [(m, r) for m, r in report["modes"].items()] + [("chance", report["chance"])]
+    for mode, r in rows:
         if "unavailable" in r:
             print(f"{mode:<13} unavailable: {r['unavailable']}")
             continue
-        for t, v in [("all", r["all"]), *r["by_type"].items()]:
-            ks = "  ".join(f"R@{k} {v[f'R@{k}']:.3f}" for k in report["ks"])
-            print(f"{mode:<13} {t:<14} n={v['n']:<4} {ks}")
+        cells = [_cells(r["by_kind"][g] if g != "all" else r["all"], ks) for g in groups]
+        print(f"{mode:<13} " + "  ".join(c.ljust(w) for c, w in zip(cells, widths, strict=True)))
+    for mode, r in report["modes"].items():
+        if "unavailable" in r:
+            continue
+        for t, v in r["by_type"].items():
+            print(f"{mode:<13} type {t:<14} n={v['n']:<4} {_cells(v, ks)}")
         print(f"{mode:<13} latency mean {r['latency_ms']['mean']:.2f} ms, max "
               f"{r['latency_ms']['max']:.2f} ms")  # fmt: skip
-    return 0
+
+
+def _n(chance: dict, group: str) -> int:
+    return chance["all"]["n"] if group == "all" else chance["by_kind"][group]["n"]

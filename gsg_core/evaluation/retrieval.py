@@ -1,18 +1,25 @@
-"""Retrieval evaluation: R@1, R@2, R@3 per query type and mode (``gsg eval retrieval``).
+"""Retrieval evaluation: R@1, R@2, R@3 per query kind, query type and mode (``gsg eval retrieval``).
 
-Queries file: JSON lines ``{"query": str, "type": str, "targets": [id or label, ...]}``. A target
+Queries file: JSON lines ``{"query": str, "type": str, "kind": str, "targets": [id or label,
+...]}``. ``kind`` is what the query asks for: ``descriptive`` ("the pillow on the sofa", "the
+cup"), ``affordance`` ("something to sit on") or ``negation`` ("something to sit on other than a
+stool"); a line without it is ``descriptive`` (:data:`DEFAULT_KIND`). ``type`` says whether it
+names a support relation (``hierarchical``) or not (``simple``); without it, ``all``. A target
 that is an integer is an object id; a string is a label (any object with that label counts). With
 ground-truth objects (``--gt``, the ``instances/objects.json`` of a ``gsg synth`` scene) integer
 targets are ground-truth ids, matched to map objects first (:func:`match_ground_truth`), since the
 mapper numbers its objects itself.
 
-A query scores a hit at k when one of its top-k objects is a target.
+A query scores a hit at k when one of its top-k objects is a target. Beside the modes the report
+holds ``chance``: the expected R@k of a uniformly random ranking of the map's located objects
+(:func:`chance_recall`, averaged over the same queries).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +35,10 @@ from gsg_core.io.replica import read_objects_json
 log = logging.getLogger(__name__)
 
 KS = (1, 2, 3)
+KINDS = ("descriptive", "affordance", "negation")
+"""The query kinds ``gsg synth`` writes (a queries file may name others; each is its own row)."""
+DEFAULT_KIND = "descriptive"
+"""Kind of a queries-file line without ``kind``."""
 
 
 @dataclass(frozen=True)
@@ -38,6 +49,7 @@ class QuerySpec:
     type: str
     targets: tuple[int | str, ...]
     line: int
+    kind: str = DEFAULT_KIND
 
 
 def load_queries(path: str | Path) -> list[QuerySpec]:
@@ -61,7 +73,10 @@ def load_queries(path: str | Path) -> list[QuerySpec]:
         for t in targets:
             if isinstance(t, bool) or not isinstance(t, (int, str)):
                 raise ConfigError(f"{p}:{n}: target {t!r} is neither an id nor a label")
-        out.append(QuerySpec(d["query"], str(d.get("type", "all")), tuple(targets), n))
+        kind = d.get("kind", DEFAULT_KIND)
+        if not isinstance(kind, str) or not kind:
+            raise ConfigError(f"{p}:{n}: 'kind' must be a non-empty string ({', '.join(KINDS)})")
+        out.append(QuerySpec(d["query"], str(d.get("type", "all")), tuple(targets), n, kind))
     if not out:
         raise ConfigError(f"{p}: no queries")
     return out
@@ -109,12 +124,40 @@ def target_ids(spec: QuerySpec, qm: QueryMap, gt_match: dict[int, int] | None) -
     return ids
 
 
-def _recalls(hits: list[list[bool]], ks: Sequence[int]) -> dict:
+def chance_recall(n_objects: int, n_targets: int, k: int) -> float:
+    """Expected R@k of a uniformly random ranking: P(one of ``n_targets`` among ``n_objects`` is
+    in the first ``k``) = 1 - C(n - t, k) / C(n, k)."""
+    if n_objects <= 0 or n_targets <= 0:
+        return 0.0
+    t = min(n_targets, n_objects)
+    return 1.0 - math.comb(n_objects - t, k) / math.comb(n_objects, k) if k <= n_objects else 1.0
+
+
+def _recalls(hits: list[list[float]], ks: Sequence[int]) -> dict:
+    """{"n", "R@k"...}: the mean of each query's hit (or hit probability) at k."""
     n = len(hits)
     out: dict = {"n": n}
     for k in ks:
-        out[f"R@{k}"] = (sum(h[k - 1] for h in hits) / n) if n else None
+        out[f"R@{k}"] = (sum(float(h[k - 1]) for h in hits) / n) if n else None
     return out
+
+
+def _grouped(queries: Sequence[QuerySpec], hits: list[list[float]], ks: Sequence[int]) -> dict:
+    """{"all", "by_kind", "by_type"} recalls of per-query ``hits``."""
+    by_kind: dict[str, list] = {}
+    by_type: dict[str, list] = {}
+    for q, h in zip(queries, hits, strict=True):
+        by_kind.setdefault(q.kind, []).append(h)
+        by_type.setdefault(q.type, []).append(h)
+    order = {k: i for i, k in enumerate(KINDS)}
+    return {
+        "all": _recalls(hits, ks),
+        "by_kind": {
+            k: _recalls(by_kind[k], ks)
+            for k in sorted(by_kind, key=lambda k: (order.get(k, len(order)), k))
+        },
+        "by_type": {t: _recalls(v, ks) for t, v in sorted(by_type.items())},
+    }
 
 
 def evaluate_retrieval(
@@ -127,20 +170,26 @@ def evaluate_retrieval(
     gt_match: dict[int, int] | None = None,
     ks: Sequence[int] = KS,
 ) -> dict:
-    """R@k per mode and query type, plus per-mode latency (ms, excluding loading)."""
+    """R@k per mode, query kind and query type, per-mode latency (ms, excluding loading), and the
+    chance level (``report["chance"]``, same layout as a mode's recalls)."""
     for m in modes:
         if m not in MODES:
             raise ConfigError(f"unknown retrieval mode {m!r}; modes: {', '.join(MODES)}")
     top = max(ks)
     targets = [target_ids(q, qm, gt_match) for q in queries]
+    located = {int(i) for i in qm.ids[qm.located]}
+    n_loc = len(located)
+    chance = [[chance_recall(n_loc, len(t & located), k) for k in range(1, top + 1)]
+              for t in targets]  # fmt: skip
     report: dict = {
         "n_queries": len(queries),
         "ks": list(ks),
+        "located_objects": n_loc,
         "queries_without_target_in_map": sum(1 for t in targets if not t),
+        "chance": _grouped(queries, chance, ks),
         "modes": {},
     }
     for mode in modes:
-        per_type: dict[str, list[list[bool]]] = {}
         all_hits, times, errors, first_error = [], [], 0, ""
         for q, want in zip(queries, targets, strict=True):
             try:
@@ -151,15 +200,12 @@ def evaluate_retrieval(
                 errors += 1
                 first_error = first_error or str(exc)
                 got = []
-            h = [any(i in want for i in got[:k]) for k in range(1, top + 1)]
-            all_hits.append(h)
-            per_type.setdefault(q.type, []).append(h)
+            all_hits.append([float(any(i in want for i in got[:k])) for k in range(1, top + 1)])
         if errors == len(queries):
             report["modes"][mode] = {"unavailable": first_error}
             continue
         entry = {
-            "all": _recalls(all_hits, ks),
-            "by_type": {t: _recalls(v, ks) for t, v in sorted(per_type.items())},
+            **_grouped(queries, all_hits, ks),
             "errors": errors,
             "latency_ms": {
                 "mean": 1000 * float(np.mean(times)) if times else None,

@@ -3,13 +3,19 @@
 - semantic: cosine between the query's text embedding and each object's feature.
 - llm: the LLM plugin gets the object list with the hierarchy and names the best objects
   (``ObjectChooser.choose_objects``).
-- hierarchical: the query is split into target and anchor ("the pillow on the sofa" -> pillow,
+- hierarchical: the query is read into a :class:`QueryIntent` (:func:`interpret_query`): a
+  negation ("other than a chair", "except the cup", "not a stool") is split off first and names
+  excluded objects; the rest is split into target and anchor ("the pillow on the sofa" -> pillow,
   sofa) by the LLM plugin's ``parse_query`` (the offline ``rules`` plugin uses
-  :func:`parse_query_rules`). Anchors are scored among the graph's parents (objects something
-  stands on), the best ones kept (within ``anchor_margin`` of the best), and targets are scored
-  among their children: score = s_target(child) + s_anchor(parent). The other objects follow,
-  ranked by s_target alone. A query with no support relation, or a graph without parents, falls
-  back to semantic.
+  :func:`parse_query_rules`); an open request ("something to sit on") is expanded into the labels
+  of the affordances it asks for (:mod:`gsg_core.graph.affordances`: chair, sofa, stool, ...).
+  An object's target score is its best cosine over the target phrase and those labels. Anchors
+  are scored among the graph's parents (objects something stands on), the best ones kept (within
+  ``anchor_margin`` of the best), and targets are scored among their children: score =
+  s_target(child) + s_anchor(parent). The other objects follow, ranked by s_target alone.
+  Excluded objects (label naming an excluded word, or a feature at least as close to an excluded
+  word as to its own label and to the target) go after all others. A query with no support
+  relation, or a graph without parents, is ranked by s_target alone.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import networkx as nx
 import numpy as np
 
 from gsg_core.errors import LLMError, MapFormatError, ShapeError
+from gsg_core.graph.affordances import labels_for, match_affordances, normal_text
 from gsg_core.graph.scene_graph import (
     ROOM_ID,
     GraphConfig,
@@ -256,6 +263,94 @@ def parse_query_rules(query: str) -> ParsedQuery:
     return ParsedQuery(target=_phrase(s) or s.strip(), anchor=None, relation=None)
 
 
+NEGATION_WORDS = (
+    "other than",
+    "except for",
+    "except",
+    "apart from",
+    "besides",
+    "rather than",
+    "instead of",
+    "but not",
+    "that is not",
+    "that isn't",
+    "that's not",
+    "which is not",
+    "which isn't",
+    "that are not",
+    "not",
+)
+_NEG = re.compile(r"(?:\s*,\s*|\s+)(?:" + "|".join(re.escape(w) for w in NEGATION_WORDS) + r")\s+(.+)$")
+_LIST_SEP = re.compile(r"\s*(?:,|\bor\b|\band\b|\bnor\b)\s*")
+GENERIC_WORDS = frozenset(
+    "something anything somewhere someplace place spot thing things object objects item items "
+    "stuff surface piece way decoration one what where which".split()
+)
+"""Words that open a request for a use rather than a kind ("something to sit on", "a place to
+sleep"); a target made of these words only names no kind at all."""
+
+
+def split_negation(query: str) -> tuple[str, tuple[str, ...]]:
+    """("something to sit on", ("chair",)) for "something to sit on other than a chair".
+
+    The first negation word (:data:`NEGATION_WORDS`) with text before it splits the query; what
+    follows it is a list of excluded objects ("a chair or a stool", "chairs and stools", articles
+    dropped). A query without one comes back unchanged with no exclusions.
+    """
+    s = " ".join(query.lower().replace("?", " ").replace("!", " ").split()).rstrip(" .")
+    m = _NEG.search(s)
+    if m is None or not s[: m.start()].strip():
+        return query, ()
+    excluded = tuple(p for p in (_phrase(x) for x in _LIST_SEP.split(m.group(1))) if p)
+    return (s[: m.start()], excluded) if excluded else (query, ())
+
+
+@dataclass(frozen=True)
+class QueryIntent:
+    """A query as hierarchical retrieval reads it (:func:`interpret_query`)."""
+
+    parsed: ParsedQuery
+    """Target, anchor and relation of the query without its negation."""
+    exclude: tuple[str, ...] = ()
+    """Excluded objects ("chair" in "something to sit on other than a chair")."""
+    affordances: tuple[str, ...] = ()
+    """Names of the affordances an open request asks for ("sit")."""
+    candidates: tuple[str, ...] = ()
+    """Texts the target is scored against (an object's best cosine counts): the target phrase,
+    unless it names no kind, and the labels of its affordances less the excluded ones. Empty:
+    every object is as good a target."""
+
+
+def _key(text: str) -> str:
+    """Label key for exclusion: normalised words, simple plurals folded ("chairs" -> "chair")."""
+    words = [w[:-1] if len(w) > 3 and w.endswith("s") and not w.endswith("ss") else w
+             for w in normal_text(text).split()]  # fmt: skip
+    return " ".join(words)
+
+
+def _excluded_label(label: str, keys: Sequence[str]) -> bool:
+    """Whether ``label`` is one of the excluded ``keys`` or a kind of one ("office chair")."""
+    k = _key(label)
+    return any(k == e or k.endswith(" " + e) for e in keys)
+
+
+def interpret_query(
+    query: str, llm: LLMClassifier | None = None, cfg: RetrievalConfig | None = None
+) -> QueryIntent:
+    """Negation, target/anchor split and affordances of ``query`` (module docstring)."""
+    base, exclude = split_negation(query)
+    parsed = parse_query(base, llm, cfg or RetrievalConfig())
+    words = normal_text(parsed.target).split()
+    open_request = bool(words) and words[0] in GENERIC_WORDS
+    affs = match_affordances(parsed.target) if open_request else ()
+    cands: list[str] = []
+    if not (open_request and all(w in GENERIC_WORDS for w in words)):
+        cands.append(parsed.target)
+    keys = [_key(e) for e in exclude]
+    cands += [lb for lb in labels_for(affs) if not _excluded_label(lb, keys)]
+    return QueryIntent(parsed, exclude, tuple(a.name for a in affs), tuple(dict.fromkeys(cands)))
+
+
 # ---------------------------------------------------------------------------------------------
 # retrieval
 
@@ -300,18 +395,24 @@ class RetrievalResult:
     """Why a fallback happened, if one did."""
     seconds: float = 0.0
     """Wall time of the query (text embedding + scoring, or the LLM call)."""
+    intent: QueryIntent | None = None
+    """How hierarchical retrieval read the query (exclusions, affordances); None otherwise."""
 
     def to_dict(self) -> dict:
-        return {
-            "query": self.query,
-            "mode": self.mode,
-            "parsed": None
-            if self.parsed is None
-            else {
+        parsed = None
+        if self.parsed is not None:
+            parsed = {
                 "target": self.parsed.target,
                 "anchor": self.parsed.anchor,
                 "relation": self.parsed.relation,
-            },
+            }
+            if self.intent is not None:
+                parsed["exclude"] = list(self.intent.exclude)
+                parsed["affordances"] = list(self.intent.affordances)
+        return {
+            "query": self.query,
+            "mode": self.mode,
+            "parsed": parsed,
             "note": self.note,
             "seconds": self.seconds,
             "results": [h.to_dict() for h in self.hits],
@@ -348,16 +449,6 @@ def _embed(embedder: Embedder, texts: Sequence[str], qm: QueryMap) -> np.ndarray
     return t / np.where(n > 0, n, 1.0)
 
 
-def _ranked(qm: QueryMap, scores: np.ndarray, rows: Sequence[int] | None = None) -> list[int]:
-    """Located rows by descending score (ties: lower row first)."""
-    rows = np.arange(len(scores)) if rows is None else np.asarray(rows, dtype=np.int64)
-    rows = rows[qm.located[rows]]
-    if len(rows) == 0:
-        return []
-    order = np.lexsort((rows, -scores[rows]))
-    return [int(r) for r in rows[order]]
-
-
 def semantic_scores(qm: QueryMap, text_feature: np.ndarray) -> np.ndarray:
     """[K] cosine of every object's feature with one [D] text feature."""
     return qm.features @ text_feature
@@ -365,43 +456,87 @@ def semantic_scores(qm: QueryMap, text_feature: np.ndarray) -> np.ndarray:
 
 def retrieve_semantic(qm: QueryMap, query: str, top_k: int, embedder: Embedder) -> list[Hit]:
     s = semantic_scores(qm, _embed(embedder, [query], qm)[0])
-    return [_hit(qm, r, s[r], "semantic") for r in _ranked(qm, s)[:top_k]]
+    ranked = _tiered(qm, s, np.zeros(len(qm), dtype=np.int64))
+    return [_hit(qm, r, s[r], "semantic") for r in ranked[:top_k]]
+
+
+def target_scores(
+    qm: QueryMap, intent: QueryIntent, embedder: Embedder
+) -> tuple[np.ndarray, np.ndarray]:
+    """(s_target [K] float32, excluded [K] bool) of every object for ``intent``.
+
+    s_target is the best cosine over ``intent.candidates`` (0 for all when there are none). An
+    object is excluded when its label is (a kind of) an excluded word, or when its feature is at
+    least as close to an excluded word as to its own label and to the target.
+    """
+    k = len(qm)
+    if intent.candidates:
+        s_t = (qm.features @ _embed(embedder, intent.candidates, qm).T).max(axis=1)
+    else:
+        s_t = np.zeros(k, dtype=np.float32)
+    excluded = np.zeros(k, dtype=bool)
+    if intent.exclude and k:
+        s_x = (qm.features @ _embed(embedder, intent.exclude, qm).T).max(axis=1)
+        names = sorted(set(qm.labels))
+        own_feat = _embed(embedder, names, qm)
+        col = {n: c for c, n in enumerate(names)}
+        idx = np.array([col[lb] for lb in qm.labels])
+        s_own = np.einsum("kd,kd->k", qm.features, own_feat[idx])
+        keys = [_key(e) for e in intent.exclude]
+        by_label = np.array([_excluded_label(lb, keys) for lb in qm.labels])
+        excluded = by_label | (s_x >= np.maximum(s_own, s_t) - 1e-4)
+    return s_t.astype(np.float32), excluded
+
+
+def _tiered(qm: QueryMap, scores: np.ndarray, tiers: np.ndarray) -> list[int]:
+    """Located rows by ascending tier, then descending score (ties: lower row first)."""
+    rows = np.nonzero(qm.located)[0]
+    order = np.lexsort((rows, -scores[rows], tiers[rows]))
+    return [int(r) for r in rows[order]]
+
+
+def _note(why: str, intent: QueryIntent) -> str:
+    how = "semantic" if intent.candidates == (intent.parsed.target,) else "ranked by the target"
+    if intent.affordances:
+        how += f" (affordances {', '.join(intent.affordances)})"
+    if intent.exclude:
+        how += f", excluding {', '.join(intent.exclude)}"
+    return f"{why}: {how}"
 
 
 def retrieve_hierarchical(
-    qm: QueryMap, parsed: ParsedQuery, top_k: int, embedder: Embedder, cfg: RetrievalConfig
+    qm: QueryMap, intent: QueryIntent, top_k: int, embedder: Embedder, cfg: RetrievalConfig
 ) -> tuple[list[Hit], str]:
     """(hits, note): anchors among parents, then targets among their children (module doc)."""
+    parsed = intent.parsed
+    s_t, excluded = target_scores(qm, intent, embedder)
+    last = excluded.astype(np.int64)
     if parsed.anchor is None or parsed.relation != "on":
-        why = (
-            "no support relation in the query"
-            if parsed.relation is None
-            else (f"relation '{parsed.relation}' is not a support relation")
-        )
-        text = parsed.target if parsed.relation is None else f"{parsed.target} {parsed.anchor}"
-        s = semantic_scores(qm, _embed(embedder, [text], qm)[0])
-        return [_hit(qm, r, s[r], "fallback") for r in _ranked(qm, s)[:top_k]], f"{why}: semantic"
-    ft, fa = _embed(embedder, [parsed.target, parsed.anchor], qm)
-    s_t, s_a = semantic_scores(qm, ft), semantic_scores(qm, fa)
+        if parsed.relation is None:
+            why = "no support relation in the query"
+        else:
+            why = f"relation '{parsed.relation}' is not a support relation"
+            s_t = semantic_scores(qm, _embed(embedder, [f"{parsed.target} {parsed.anchor}"], qm)[0])
+        hits = [_hit(qm, r, s_t[r], "fallback") for r in _tiered(qm, s_t, last)[:top_k]]
+        return hits, _note(why, intent)
+    s_a = semantic_scores(qm, _embed(embedder, [parsed.anchor], qm)[0])
     anchor_rows = [qm.row[p] for p in qm.kids if p != ROOM_ID and p in qm.row]
     if not anchor_rows:
-        hits = [_hit(qm, r, s_t[r], "fallback") for r in _ranked(qm, s_t)[:top_k]]
-        return hits, "the scene graph has no object with children: semantic on the target"
+        hits = [_hit(qm, r, s_t[r], "fallback") for r in _tiered(qm, s_t, last)[:top_k]]
+        return hits, _note("the scene graph has no object with children", intent)
     best = max(s_a[r] for r in anchor_rows)
     if best < cfg.min_anchor_score:
-        hits = [_hit(qm, r, s_t[r], "fallback") for r in _ranked(qm, s_t)[:top_k]]
-        return hits, f"no anchor scores above {cfg.min_anchor_score}: semantic on the target"
+        hits = [_hit(qm, r, s_t[r], "fallback") for r in _tiered(qm, s_t, last)[:top_k]]
+        return hits, _note(f"no anchor scores above {cfg.min_anchor_score}", intent)
     kept = [r for r in anchor_rows if s_a[r] >= best - cfg.anchor_margin]
-    child_rows = [c for a in kept for c in qm.kids[int(qm.ids[a])]]
+    child = np.zeros(len(qm), dtype=bool)
+    child[[c for a in kept for c in qm.kids[int(qm.ids[a])]]] = True
     combined = s_t.copy()
-    for c in child_rows:
+    for c in np.nonzero(child)[0]:
         combined[c] = s_t[c] + s_a[qm.row[int(qm.parents[c])]]
-    first = _ranked(qm, combined, child_rows)
-    hits = [_hit(qm, r, combined[r], "hierarchical") for r in first[:top_k]]
-    if len(hits) < top_k:
-        done = set(first)
-        rest = [r for r in _ranked(qm, s_t) if r not in done]
-        hits += [_hit(qm, r, s_t[r], "fallback") for r in rest[: top_k - len(hits)]]
+    order = _tiered(qm, combined, 2 * last + ~child)
+    hits = [_hit(qm, r, combined[r], "hierarchical" if child[r] else "fallback")
+            for r in order[:top_k]]  # fmt: skip
     return hits, ""
 
 
@@ -446,7 +581,7 @@ def retrieve(
     if top_k < 1:
         raise ValueError(f"top_k must be at least 1, got {top_k}")
     t0 = time.perf_counter()
-    parsed, note = None, ""
+    parsed, note, intent = None, "", None
     if len(qm) == 0:
         hits: list[Hit] = []
         note = "the map has no objects"
@@ -458,6 +593,7 @@ def retrieve(
         if mode == "semantic":
             hits = retrieve_semantic(qm, query, top_k, embedder)
         else:
-            parsed = parse_query(query, llm, cfg)
-            hits, note = retrieve_hierarchical(qm, parsed, top_k, embedder, cfg)
-    return RetrievalResult(query, mode, hits, parsed, note, time.perf_counter() - t0)
+            intent = interpret_query(query, llm, cfg)
+            parsed = intent.parsed
+            hits, note = retrieve_hierarchical(qm, intent, top_k, embedder, cfg)
+    return RetrievalResult(query, mode, hits, parsed, note, time.perf_counter() - t0, intent)

@@ -14,7 +14,9 @@ plugin reads its frames, and ``gsg eval`` / the benchmarks read its ground truth
                                      class_names [C]
     DIR/gt/changes.json              [{"type", "object_id", "label", "before_center",
                                        "after_center"}]
-    DIR/queries.jsonl                {"query", "type": "hierarchical"|"simple", "targets": [ids]}
+    DIR/queries.jsonl                {"query", "type": "hierarchical"|"simple",
+                                      "kind": "descriptive"|"affordance"|"negation",
+                                      "targets": [ids]}
 
 Frame numbers count from 0; line k of traj.txt is the pose of frame k. ``queries.jsonl`` is read by
 :func:`gsg_core.evaluation.retrieval.load_queries` (the format ``gsg eval retrieval`` takes).
@@ -39,7 +41,7 @@ from gsg_core.ground_truth import (
     SceneGroundTruth,
     SceneObject,
     SemanticPoints,
-    make_queries,
+    make_language_queries,
     support_from_parents,
 )
 from gsg_core.io.atomic import atomic_replace_dir, atomic_write_text, atomic_write_with
@@ -364,7 +366,8 @@ def read_semantic_points(path: str | Path) -> SemanticPoints:
 
 def write_queries_jsonl(path: str | Path, queries: Iterable[RetrievalQuery]) -> Path:
     lines = [
-        json.dumps({"query": q.query, "type": q.type, "targets": [int(t) for t in q.targets]})
+        json.dumps({"query": q.query, "type": q.type, "kind": q.kind,
+                    "targets": [int(t) for t in q.targets]})  # fmt: skip
         for q in queries
     ]
     return atomic_write_text(path, "\n".join(lines) + ("\n" if lines else ""))
@@ -462,7 +465,7 @@ def write_replica_sequence(
                 write_semantic_points(tmp / SEMANTIC_POINTS, gt.semantic)
             if gt.changes:
                 write_changes_json(tmp / CHANGES, gt.changes)
-            queries = make_queries(gt)
+            queries = make_language_queries(gt)
             write_queries_jsonl(tmp / QUERIES, queries)
             counts["queries"] = len(queries)
 
