@@ -116,3 +116,23 @@ def test_classify_and_build_only_asks_for_unclassified_objects():
     ((kind, asked),) = mock.calls
     assert {o.idx for o in asked} == set(ROOM) - {1, 2, 3, 4, 5}
     assert on_edges(g) == true_on_edges()
+
+
+def test_rules_parse_affordance_and_negation_queries_for_retrieval(rules):
+    """With the rules plugin as the parser, hierarchical retrieval splits the negation off first
+    and expands the open request into the labels of its affordance."""
+    from gsg_core.graph.retrieval import interpret_query
+
+    it = interpret_query("Where is something to sit on other than a chair?", rules)
+    assert it.parsed.target == "something to sit on" and it.parsed.anchor is None
+    assert it.exclude == ("chair",) and it.affordances == ("sit",)
+    assert "sofa" in it.candidates and "chair" not in it.candidates
+    it = interpret_query("a book on the shelf that is not a picture book", rules)
+    assert (it.parsed.target, it.parsed.anchor) == ("book", "shelf")
+    assert it.exclude == ("picture book",) and it.candidates == ("book",)
+    # every label an affordance names is in the category table (none falls to the default)
+    from gsg_core.graph.affordances import AFFORDANCES
+    from gsg_plugins.llm.rules import lookup
+
+    unknown = {lb for a in AFFORDANCES for lb in a.labels if lookup(lb, rules.table) is None}
+    assert unknown == set()

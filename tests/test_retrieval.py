@@ -18,18 +18,23 @@ from scene_graph_scenes import (
 from gsg_core.errors import ConfigError, LLMError, ShapeError
 from gsg_core.evaluation.retrieval import (
     QuerySpec,
+    chance_recall,
     evaluate_retrieval,
     load_queries,
     match_ground_truth,
 )
+from gsg_core.graph.affordances import AFFORDANCES, match_affordances
 from gsg_core.graph.retrieval import (
+    interpret_query,
     parse_query_rules,
     query_map_from_graph,
     read_query_map,
     retrieve,
+    split_negation,
 )
 from gsg_core.graph.scene_graph import GraphConfig, build_scene_graph
-from gsg_core.ground_truth import SceneObject
+from gsg_core.ground_truth import SceneGroundTruth, SceneObject, make_language_queries
+from gsg_core.io.replica import write_queries_jsonl
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +69,92 @@ def test_rule_parser(query, target, anchor, relation):
     assert (p.target, p.anchor, p.relation) == (target, anchor, relation)
 
 
+@pytest.mark.parametrize(
+    "query, base, exclude",
+    [
+        ("something to sit on other than a chair", "something to sit on", ("chair",)),
+        ("Something to sit on, not a chair.", "something to sit on", ("chair",)),
+        ("something on the table except for the cups and the bottle", "something on the table",
+         ("cups", "bottle")),
+        ("a seat that is not a stool or a bench", "a seat", ("stool", "bench")),
+        ("anything apart from the laptop", "anything", ("laptop",)),
+        ("the pillow on the sofa", "the pillow on the sofa", ()),
+        ("the notebook", "the notebook", ()),  # "not" inside a word
+        ("not a chair", "not a chair", ()),  # nothing before the negation
+    ],
+)  # fmt: skip
+def test_split_negation(query, base, exclude):
+    assert split_negation(query) == (base, exclude)
+
+
+def test_interpret_affordance_and_negation_queries():
+    it = interpret_query("find something to sit on other than a chair")
+    assert it.affordances == ("sit",) and it.exclude == ("chair",)
+    assert it.parsed.target == "something to sit on" and it.parsed.anchor is None
+    assert {"sofa", "stool", "bench", "couch"} <= set(it.candidates)
+    assert not {"chair", "office chair"} & set(it.candidates)  # kinds of chair go too
+    # the narrower "lock" hides "open": keys open doors and cabinets, not windows or boxes
+    it = interpret_query("something I can open with my keys")
+    assert it.affordances == ("lock",) and "window" not in it.candidates
+    assert "door" in it.candidates and "cabinet" in it.candidates
+    # a generic target with an anchor: no kind, no affordance, anchor and exclusion kept
+    it = interpret_query("something on the table, not the cup")
+    assert (it.parsed.target, it.parsed.anchor, it.parsed.relation) == ("something", "table", "on")
+    assert it.candidates == () and it.exclude == ("cup",)
+    # a named kind is not expanded even when a word of it matches an affordance
+    it = interpret_query("the reading lamp")
+    assert it.affordances == () and it.candidates == ("reading lamp",)
+
+
+def test_every_affordance_request_asks_for_its_affordance():
+    for a in AFFORDANCES:
+        assert a.labels and a.requests, a.name
+        for r in a.requests:
+            assert a.name in [b.name for b in match_affordances(r)], (a.name, r)
+            it = interpret_query(r)
+            assert it.parsed.anchor is None and a.name in it.affordances, (a.name, r)
+
+
 def _ids(res):
     return [h.id for h in res.hits]
+
+
+def test_affordance_and_negation_retrieval(qmap, emb):
+    n = len(ROOM)
+    # semantic sees the words "something" and "sit" only: every object ties
+    sem = retrieve(qmap, "something to sit on", "semantic", n, emb)
+    assert len({round(h.score, 6) for h in sem.hits}) == 1
+    res = retrieve(qmap, "something to sit on", "hierarchical", n, emb)
+    assert set(_ids(res)[:2]) == {3, 7} and "affordances sit" in res.note
+    res = retrieve(qmap, "something to sit on other than a sofa", "hierarchical", n, emb)
+    assert _ids(res)[0] == 7 and _ids(res)[-1] == 3
+    # on the table: the book; both cups (on the table and on the floor) go last
+    res = retrieve(qmap, "something on the table, not the cup", "hierarchical", n, emb)
+    assert _ids(res)[0] == 11 and res.hits[0].via == "hierarchical"
+    assert set(_ids(res)[-2:]) == {10, 16}
+    res = retrieve(qmap, "anything except the cups and the bottle", "hierarchical", n, emb)
+    assert set(_ids(res)[-3:]) == {10, 16, 18} and len(res.hits) == n
+    assert "excluding cups, bottle" in res.note
+
+
+def test_an_object_that_looks_like_the_excluded_one_is_excluded(qmap, emb):
+    """The cup on the table labelled "mug" (feature still of "cup"): its feature is closer to the
+    excluded word than to its own label, so it goes last although its label differs."""
+    from gsg_core.graph.retrieval import QueryMap
+
+    labels = ["mug" if i == 10 else lb for i, lb in zip(qmap.ids, qmap.labels, strict=True)]
+    qm = QueryMap(qmap.ids, labels, qmap.categories, qmap.centers, qmap.bbox_min,
+                  qmap.bbox_max, qmap.features, qmap.graph)  # fmt: skip
+    res = retrieve(qm, "something on the table except the cup", "hierarchical", len(ROOM), emb)
+    assert _ids(res)[0] == 11 and set(_ids(res)[-2:]) == {10, 16}
+
+
+def test_the_llm_parser_gets_the_query_without_its_negation(qmap, emb):
+    from gsg_plugins.llm.mock import MockConfig, MockLLM
+
+    mock = MockLLM(MockConfig(parses={"something to sit on": {"target": "something to sit on"}}))
+    res = retrieve(qmap, "something to sit on other than a sofa", "hierarchical", 2, emb, mock)
+    assert ("parse_query", "something to sit on") in mock.calls and _ids(res)[0] == 7
 
 
 def test_hierarchical_picks_the_pillow_on_the_sofa(qmap, emb):
@@ -101,8 +190,12 @@ def test_result_fields(qmap, emb):
     (hit,) = d["results"]
     assert set(hit) >= {"id", "label", "category", "center", "bbox", "parent", "score"}
     assert hit["bbox"]["min"][2] == pytest.approx(qmap.bbox_min[qmap.row[13]][2])
-    assert d["parsed"] == {"target": "pillow", "anchor": "sofa", "relation": "on"}
+    assert d["parsed"] == {"target": "pillow", "anchor": "sofa", "relation": "on", "exclude": [],
+                           "affordances": []}  # fmt: skip
     json.dumps(d)
+    d = retrieve(qmap, "something to sit on except the sofa", "hierarchical", 1, emb).to_dict()
+    assert d["parsed"]["exclude"] == ["sofa"] and d["parsed"]["affordances"] == ["sit"]
+    assert retrieve(qmap, "laptop", "semantic", 1, emb).to_dict()["parsed"] is None
 
 
 def test_llm_mode(qmap):
@@ -216,10 +309,13 @@ def test_recall_per_mode_and_type(qmap, emb):
 def test_load_queries(tmp_path):
     p = tmp_path / "q.jsonl"
     p.write_text('{"query": "a", "type": "t", "targets": [1, "cup"]}\n\n'
-                 '{"query": "b", "targets": [2]}\n')  # fmt: skip
+                 '{"query": "b", "targets": [2], "kind": "negation"}\n')  # fmt: skip
     qs = load_queries(p)
-    assert [(q.query, q.type, q.targets, q.line) for q in qs] == [
-        ("a", "t", (1, "cup"), 1), ("b", "all", (2,), 3)]  # fmt: skip
+    assert [(q.query, q.type, q.targets, q.line, q.kind) for q in qs] == [
+        ("a", "t", (1, "cup"), 1, "descriptive"), ("b", "all", (2,), 3, "negation")]  # fmt: skip
+    p.write_text('{"query": "a", "targets": [1], "kind": 3}\n')
+    with pytest.raises(ConfigError, match=r"q.jsonl:1: 'kind'"):
+        load_queries(p)
     p.write_text('{"query": "a", "targets": []}\n')
     with pytest.raises(ConfigError, match=r"q.jsonl:1: 'targets'"):
         load_queries(p)
@@ -238,3 +334,73 @@ def test_objects_without_gaussians_are_never_returned(emb):
         hits = retrieve(qm, "the pillow on the sofa", mode, len(ROOM), emb).hits
         assert 13 not in [h.id for h in hits] and len(hits) == len(ROOM) - 1
     assert 13 not in {o.id for o in qm.summaries()}
+
+
+def _hit_prob(n: int, t: int, k: int) -> float:
+    """P(a random order of n objects puts one of t targets in the first k), step by step."""
+    miss = 1.0
+    for j in range(k):
+        miss *= (n - t - j) / (n - j) if n - t - j > 0 else 0.0
+    return 1.0 - miss
+
+
+def test_chance_recall():
+    for n, t, k in [(16, 1, 1), (16, 2, 2), (16, 2, 3), (5, 4, 2), (3, 1, 3), (10, 0, 2)]:
+        assert chance_recall(n, t, k) == pytest.approx(_hit_prob(n, t, k) if t else 0.0)
+    assert chance_recall(2, 1, 3) == 1.0 and chance_recall(0, 1, 1) == 0.0
+
+
+def test_recall_per_kind_by_hand(qmap, emb):
+    queries = [
+        QuerySpec("the pillow on the sofa", "hierarchical", (13,), 1),  # kind defaults
+        QuerySpec("something to sit on", "simple", (3, 7), 2, "affordance"),
+        QuerySpec("something to rest my head on", "simple", (13, 14), 3, "affordance"),
+        QuerySpec("something I can cook with", "simple", (10,), 4, "affordance"),  # no stove
+        QuerySpec("something to sit on other than a sofa", "simple", (7,), 5, "negation"),
+        QuerySpec("something on the desk except the cup", "hierarchical", (12,), 6, "negation"),
+    ]
+    rep = evaluate_retrieval(qmap, queries, ["hierarchical", "semantic"], emb)
+    h = rep["modes"]["hierarchical"]
+    assert list(h["by_kind"]) == ["descriptive", "affordance", "negation"]
+    assert h["by_kind"]["descriptive"] == {"n": 1, "R@1": 1.0, "R@2": 1.0, "R@3": 1.0}
+    # sit and head are found first; "cook" has no candidate label in the room: all objects tie
+    # and the first rows (table, desk, sofa) hold no cup
+    assert h["by_kind"]["affordance"] == {"n": 3, "R@1": 2 / 3, "R@2": 2 / 3, "R@3": 2 / 3}
+    assert h["by_kind"]["negation"] == {"n": 2, "R@1": 1.0, "R@2": 1.0, "R@3": 1.0}
+    assert h["by_type"]["simple"]["n"] == 4 and h["all"]["R@1"] == pytest.approx(5 / 6)
+    # semantic on "something to sit on": all tie, rows table, desk, sofa -> the sofa at 3
+    s = rep["modes"]["semantic"]["by_kind"]["affordance"]
+    assert s["R@1"] < h["by_kind"]["affordance"]["R@1"]
+    n = len(ROOM)
+    assert rep["located_objects"] == n
+    c = rep["chance"]["by_kind"]
+    for k in (1, 2, 3):
+        want = np.mean([_hit_prob(n, 2, k), _hit_prob(n, 2, k), _hit_prob(n, 1, k)])
+        assert c["affordance"][f"R@{k}"] == pytest.approx(want)
+        assert c["descriptive"][f"R@{k}"] == pytest.approx(k / n)
+    assert rep["chance"]["all"]["n"] == 6
+
+
+def test_generated_queries_of_the_three_kinds(qmap, emb, tmp_path):
+    gt = SceneGroundTruth(list(_gt(0).values()))
+    qs = make_language_queries(gt)
+    made = {(q.query, q.kind): q.targets for q in qs}
+    assert made[("the pillow on the sofa", "descriptive")] == [13]
+    assert made[("something to sit on", "affordance")] == [3, 7]
+    assert made[("something to rest my head on", "affordance")] == [13, 14]
+    negs = {q.query: q.targets for q in qs if q.kind == "negation"}
+    assert any("sit on" in q and "sofa" in q and t == [7] for q, t in negs.items())
+    assert any(q.startswith("something on the table") and "cup" in q and t == [11]
+               for q, t in negs.items())  # fmt: skip
+    assert all(q.targets for q in qs)
+    # through the file gsg synth writes, scored on the oracle map of the same room
+    write_queries_jsonl(tmp_path / "q.jsonl", qs)
+    back = load_queries(tmp_path / "q.jsonl")
+    assert [q.kind for q in back] == [q.kind for q in qs]
+    rep = evaluate_retrieval(qmap, back, ["hierarchical", "semantic"], emb,
+                             gt_match={i: i for i in ROOM})  # fmt: skip
+    h, s = rep["modes"]["hierarchical"]["by_kind"], rep["modes"]["semantic"]["by_kind"]
+    for kind in ("descriptive", "affordance", "negation"):
+        assert h[kind]["R@1"] == 1.0, kind
+        assert h[kind]["R@1"] > rep["chance"]["by_kind"][kind]["R@1"]
+    assert s["affordance"]["R@1"] < 0.5 and s["negation"]["R@1"] < 0.5

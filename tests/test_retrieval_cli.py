@@ -88,6 +88,10 @@ def test_eval_retrieval(gsg, room_map, tmp_path):
     assert d["modes"]["semantic"]["by_type"]["single"]["R@1"] == 1.0
     assert d["modes"]["semantic"]["by_type"]["on"]["R@1"] < 1.0
     assert "unavailable" in d["modes"]["llm"]
+    # a file without "kind": every query is descriptive
+    assert list(d["modes"]["hierarchical"]["by_kind"]) == ["descriptive"]
+    assert d["modes"]["hierarchical"]["by_kind"]["descriptive"]["n"] == 4
+    assert d["chance"]["by_kind"]["descriptive"]["R@1"] == pytest.approx(1 / len(ROOM))
     # ground-truth ids through --gt
     gt = {str(i + 500): {"label": lb, "category": c, "parent": None,
                          "center": [(a + b) / 2 for a, b in zip(parts[0][0], parts[0][1], strict=True)],
@@ -102,6 +106,40 @@ def test_eval_retrieval(gsg, room_map, tmp_path):
     d = json.loads(out)
     assert d["modes"]["hierarchical"]["all"]["R@1"] == 1.0
     assert d["ground_truth_objects_matched"] == f"{len(ROOM)}/{len(ROOM)}"
+
+
+def test_eval_retrieval_per_kind(gsg, room_map, tmp_path):
+    q = tmp_path / "queries.jsonl"
+    lines = [
+        {"query": "the pillow on the sofa", "type": "hierarchical", "targets": [13]},
+        {"query": "something to sit on", "type": "simple", "kind": "affordance",
+         "targets": [3, 7]},
+        {"query": "something to read", "type": "simple", "kind": "affordance", "targets": [11]},
+        {"query": "something to sit on other than a stool", "type": "simple", "kind": "negation",
+         "targets": [3]},
+    ]  # fmt: skip
+    q.write_text("\n".join(json.dumps(x) for x in lines) + "\n")
+    rc, out, err = gsg("eval", "retrieval", room_map, "--queries", q, "--json",
+                       "--modes", "semantic,hierarchical")  # fmt: skip
+    assert rc == 0, err
+    d = json.loads(out)
+    h = d["modes"]["hierarchical"]
+    assert list(h["by_kind"]) == ["descriptive", "affordance", "negation"]
+    assert h["by_kind"]["affordance"] == {"n": 2, "R@1": 1.0, "R@2": 1.0, "R@3": 1.0}
+    assert h["by_kind"]["negation"]["R@1"] == 1.0
+    assert d["modes"]["semantic"]["by_kind"]["affordance"]["R@1"] < 1.0
+    n = len(ROOM)
+    assert d["chance"]["by_kind"]["affordance"]["R@1"] == pytest.approx((2 / n + 1 / n) / 2)
+    assert d["chance"]["all"]["n"] == 4 and d["located_objects"] == n
+    rc, out, err = gsg("eval", "retrieval", room_map, "--queries", q,
+                       "--modes", "semantic,hierarchical")  # fmt: skip
+    assert rc == 0, err
+    head = out.splitlines()[1]
+    assert "descriptive (n=1)" in head and "affordance (n=2)" in head and "negation (n=1)" in head
+    rows = {line.split()[0]: line.split()[1:] for line in out.splitlines()[3:6]}
+    assert set(rows) == {"semantic", "hierarchical", "chance"}
+    assert rows["hierarchical"][3:6] == ["1.00", "1.00", "1.00"]  # affordance R@1..3
+    assert float(rows["chance"][0]) == pytest.approx(1 / n, abs=0.005)
 
 
 def test_export_graph(gsg, room_map, tmp_path):

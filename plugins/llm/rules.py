@@ -8,8 +8,10 @@ Lookup of one label (lower-cased, punctuation and extra spaces removed):
 4. otherwise ``default_category`` (Ordinary: most unknown things are small and movable).
 
 An object's category is that of its first label (the most frequent) that the table knows; its name
-is its first label. The query parser is the core's rule-based one; choosing objects for the
-``llm`` retrieval mode needs a real LLM, so ``choose_objects`` raises LLMError.
+is its first label. The table holds every label of the affordance table
+(:mod:`gsg_core.graph.affordances`). The query parser is the core's rule-based one (hierarchical
+retrieval splits a negation off before it and expands affordances after it); choosing objects for
+the ``llm`` retrieval mode needs a real LLM, so ``choose_objects`` raises LLMError.
 """
 
 from __future__ import annotations
@@ -84,6 +86,8 @@ TABLE: dict[str, str] = {
             "filing cabinet",
             "kitchen counter",
             "kitchen island",
+            "locker",
+            "safe",
         ],
         _A,
     ),
@@ -222,6 +226,8 @@ TABLE: dict[str, str] = {
             "cutting board",
             "wine glass",
             "picture book",
+            "computer",
+            "suitcase",
         ],
         _O,
     ),
