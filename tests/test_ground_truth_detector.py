@@ -105,10 +105,71 @@ def test_split_masks_in_two_halves():
     assert a.sum() == b.sum() == 100
 
 
+def _neighbours_frame(index: int = 0, gap: int = 0) -> Frame:
+    """A table (150 px) with a cup (50 px) beside it, ``gap`` px apart, and a book far away."""
+    ids = np.zeros((H, W), np.int32)
+    ids[5:15, 5:20] = 1
+    ids[5:15, 20 + gap : 25 + gap] = 2
+    ids[30:35, 40:45] = 3
+    f = _frame(index)
+    f.instance_ids = ids
+    f.instance_labels = {1: "table", 2: "cup", 3: "book"}
+    return f
+
+
+def test_merged_neighbours_are_one_detection_with_the_larger_label():
+    f = _neighbours_frame()
+    dets = _det(merge_prob=1.0).detect(f)
+    assert [d.label for d in dets] == ["table", "book"]
+    np.testing.assert_array_equal(dets[0].mask, (f.instance_ids == 1) | (f.instance_ids == 2))
+    np.testing.assert_array_equal(dets[0].box, [5, 5, 25, 15])
+    np.testing.assert_array_equal(dets[1].mask, f.instance_ids == 3)  # no neighbour: alone
+    assert [d.label for d in _det(merge_prob=0.0).detect(f)] == ["table", "cup", "book"]
+
+
+def test_merge_gap_decides_who_is_a_neighbour():
+    f = _neighbours_frame(gap=2)  # two empty columns between table and cup
+    assert len(_det(merge_prob=1.0, merge_gap=2).detect(f)) == 3
+    assert [d.label for d in _det(merge_prob=1.0, merge_gap=3).detect(f)] == ["table", "book"]
+    with pytest.raises(ConfigError, match="merge_gap"):
+        GroundTruthDetectorConfig(merge_gap=0)
+
+
+def test_merge_prob_is_a_per_object_probability():
+    merged = [len(_det(merge_prob=0.3, seed=s).detect(_neighbours_frame(i))) == 2
+              for s in range(10) for i in range(10)]  # fmt: skip
+    # either of the two neighbours may start the merge: 1 - 0.7^2 = 0.51
+    assert 0.35 < np.mean(merged) < 0.67
+
+
+def test_morph_jitter_varies_the_dilation_per_detection_within_its_range():
+    areas = {int(d.mask.sum()) for s in range(6) for i in range(6)
+             for d in _det(morph_jitter=1, seed=s).detect(_frame(i)) if d.label == "table"}  # fmt: skip
+    assert areas == {8 * 18, 10 * 20, 12 * 22}  # eroded by 1, as is, dilated by 1
+    around = {int(d.mask.sum()) for s in range(6) for i in range(6)
+              for d in _det(mask_morph=1, morph_jitter=1, seed=s).detect(_frame(i))
+              if d.label == "table"}  # fmt: skip
+    assert around == {10 * 20, 12 * 22, 14 * 24}
+    with pytest.raises(ConfigError, match="morph_jitter"):
+        GroundTruthDetectorConfig(morph_jitter=-1)
+
+
+def test_the_merge_and_jitter_knobs_leave_the_other_knobs_draws_unchanged():
+    base = _det(drop_prob=0.5, confusion_prob=0.5, seed=3)
+    more = _det(drop_prob=0.5, confusion_prob=0.5, seed=3, morph_jitter=1, merge_prob=0.5)
+    for i in range(8):
+        assert sorted(d.label for d in base.detect(_frame(i))) == sorted(
+            d.label for d in more.detect(_frame(i)))  # fmt: skip
+
+
 def test_knobs_are_seeded_per_frame():
-    d1 = _det(drop_prob=0.5, confusion_prob=0.5, seed=3).detect(_frame(7))
-    d2 = _det(drop_prob=0.5, confusion_prob=0.5, seed=3).detect(_frame(7))
+    kw = {"drop_prob": 0.5, "confusion_prob": 0.5, "morph_jitter": 2, "merge_prob": 0.5,
+          "split_prob": 0.5, "seed": 3}  # fmt: skip
+    d1 = _det(**kw).detect(_frame(7))
+    d2 = _det(**kw).detect(_frame(7))
     assert [(d.label, d.box.tolist()) for d in d1] == [(d.label, d.box.tolist()) for d in d2]
+    d3 = [_det(**kw).detect(_frame(i)) for i in range(8)]
+    assert len({tuple((d.label, d.box.tolist().__repr__()) for d in ds) for ds in d3}) > 1
 
 
 def test_errors():

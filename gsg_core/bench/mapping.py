@@ -8,7 +8,12 @@ Runs (in this process, one after the other, each into its own map folder):
 - a revisit of A: its first frames mapped again on top of the finished map, to show that the
   Gaussian count stays bounded on views the map has seen;
 - optionally S: a longer run (``speed_frames``, 300 in the issue) for seconds per frame, peak RSS
-  and the Gaussian count over a trajectory that revisits the room.
+  and the Gaussian count over a trajectory that revisits the room;
+- optionally the ablation of the feature loss under imperfect masks (``ablation``): the same
+  scene with the oracle detector's masks corrupted (``ABLATION_MASKS`` unless given), mapped
+  three times: feature loss off (``mapping.w_feature=0``), on (0.5, the paper's weight), and on
+  with the feature-driven membership rule (gsg_core.mapping.membership); mIoU / F-mIoU / mAcc
+  and PSNR of each, and the differences to the run without the feature loss.
 
 Reports PSNR / SSIM / depth L1 on training and held-out views of A, mIoU / mAcc / F-mIoU of A and
 B against the scene's labelled points, seconds per frame, peak RSS of the process and the Gaussian
@@ -26,6 +31,19 @@ from typing import Any
 from gsg_core.run import peak_rss_mb
 
 log = logging.getLogger(__name__)
+
+ABLATION_MASKS = ("detector.morph_jitter=2", "detector.split_prob=0.1", "detector.merge_prob=0.05",
+                  "detector.drop_prob=0.05")  # fmt: skip
+"""Default mask corruption of the ablation (plugins/detectors/ground_truth.py): every mask
+eroded or dilated by up to 2 px (a new amount per detection), 10 % split in two, 5 % merged
+with a neighbour, 5 % missed."""
+
+ABLATION_RUNS = {
+    "feature_off": ("mapping.w_feature=0", "mapping.membership.enabled=false"),
+    "feature_on": ("mapping.w_feature=0.5", "mapping.membership.enabled=false"),
+    "feature_on_membership": ("mapping.w_feature=0.5", "mapping.membership.enabled=true"),
+}
+"""The ablation's runs: their mapping overrides (after the user's ``extra``)."""
 
 TARGETS = {
     "train_psnr_db": ">= 36", "held_out_psnr_db": ">= 30", "depth_l1_cm": "<= 1",
@@ -97,6 +115,31 @@ def revisit_growth(config: Any, map_dir: Path, n_frames: int) -> dict[str, Any]:
             "new_objects": len(state.objects) - n_obj}  # fmt: skip
 
 
+def feature_ablation(
+    base: list[str], extra: list[str], masks: list[str], root: Path, config_path: str | None,
+    train_every: int,
+) -> dict[str, Any]:
+    """The ablation (module docstring): one run per ``ABLATION_RUNS`` entry on the corrupted
+    masks, each scored with the semseg protocol and PSNR; ``delta_vs_feature_off`` holds each
+    run's metric minus the run without the feature loss."""
+    runs: dict[str, Any] = {}
+    for name, over in ABLATION_RUNS.items():
+        t = time.perf_counter()
+        cfg, res = _one_run([*base, *masks, *extra, *over], root / f"ablation_{name}",
+                            config_path)  # fmt: skip
+        rec, sem = _quality(cfg, root / f"ablation_{name}", train_every)
+        runs[name] = {"miou": sem["miou"], "fmiou": sem["fmiou"], "macc": sem["macc"],
+                      "train_psnr_db": rec["train"]["psnr"],
+                      "held_out_psnr_db": rec["held_out"]["psnr"],
+                      "n_objects": res.n_objects, "n_gaussians": res.n_gaussians,
+                      "seconds": time.perf_counter() - t}  # fmt: skip
+    ref = runs["feature_off"]
+    keys = ("miou", "fmiou", "macc", "train_psnr_db", "held_out_psnr_db")
+    delta = {name: {k: (r[k] - ref[k] if r[k] is not None and ref[k] is not None else None)
+                    for k in keys} for name, r in runs.items() if name != "feature_off"}  # fmt: skip
+    return {"masks": list(masks), "runs": runs, "delta_vs_feature_off": delta}
+
+
 def bench_mapping(
     *,
     frames: int = 80,
@@ -109,8 +152,15 @@ def bench_mapping(
     out_dir: str | Path | None = None,
     feature_off_run: bool = True,
     revisit_frames: int = 10,
+    ablation: bool = False,
+    ablation_masks: list[str] | None = None,
+    quality_runs: bool = True,
 ) -> dict[str, Any]:
-    """Run the benchmark (module docstring) and return the report as plain data."""
+    """Run the benchmark (module docstring) and return the report as plain data.
+
+    ``ablation`` adds the feature-loss ablation under ``ablation_masks`` (detector overrides,
+    default ``ABLATION_MASKS``); ``quality_runs=False`` runs the ablation alone (no A, B,
+    revisit or speed run; the report then holds ``ablation`` and its summary only)."""
     extra = list(extra or [])
     base = [f"source.preset={preset}", "source.width=320", "source.height=240",
             "source.pose_noise=false", "detector.type=ground_truth",
@@ -118,6 +168,14 @@ def bench_mapping(
     root = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="gsg-bench-mapping-"))
     report: dict[str, Any] = {"preset": preset, "frames": frames, "holdout_every": holdout_every,
                               "maps": str(root), "targets": TARGETS}  # fmt: skip
+    frames_arg = f"source.frames={frames}"
+    if ablation or not quality_runs:
+        masks = list(ABLATION_MASKS if ablation_masks is None else ablation_masks)
+        report["ablation"] = feature_ablation([*base, frames_arg], extra, masks, root,
+                                              config_path, train_every)  # fmt: skip
+        if not quality_runs:
+            report["summary"] = _ablation_summary(report["ablation"])
+            return report
     cfg_a, res_a = _one_run([*base, f"source.frames={frames}", *extra], root / "A", config_path)
     rss_a = peak_rss_mb()
     rec, sem_a = _quality(cfg_a, root / "A", train_every)
@@ -156,4 +214,12 @@ def bench_mapping(
         "gaussian_growth_on_revisit": report.get("revisit", {}).get("relative_growth"),
         "lpips": rec["train"]["lpips"], "lpips_note": rec["lpips_note"],
     }  # fmt: skip
+    if "ablation" in report:
+        report["summary"].update(_ablation_summary(report["ablation"]))
     return report
+
+
+def _ablation_summary(abl: dict[str, Any]) -> dict[str, Any]:
+    """Flat ``ablation_<run>_<metric>`` entries for the summary."""
+    return {f"ablation_{name}_{k}": r[k] for name, r in abl["runs"].items()
+            for k in ("miou", "fmiou", "train_psnr_db")}  # fmt: skip

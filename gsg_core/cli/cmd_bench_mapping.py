@@ -6,14 +6,22 @@ import argparse
 
 from gsg_core.cli.common import add_config_args, add_json_arg, emit_json
 
-HELP = "mapping targets on the built-in scene: PSNR, depth L1, mIoU/mAcc (feature loss on/off), s/frame, RSS"
+HELP = ("mapping targets on the built-in scene: PSNR, depth L1, mIoU/mAcc (feature loss on/off), "
+        "s/frame, RSS; --ablation: feature loss under imperfect masks")
 DESCRIPTION = """Map the synthetic preset (default medium, 320x240, true poses, ground_truth
 detector) twice, with and without the feature loss, evaluate both, and optionally time a longer run
 (--speed-frames, e.g. 300). Maps are kept in --out (default: a temporary folder).
 
+--ablation adds the feature-loss ablation under imperfect masks: the oracle detector's masks
+corrupted (--ablation-masks, default: eroded/dilated by up to 2 px per detection, 10 % split, 5 %
+merged with a neighbour, 5 % missed), mapped with the feature loss off, on, and on with the
+feature-driven membership rule; --ablation-only runs just that.
+
 Examples:
   gsg bench mapping --json
   gsg bench mapping --frames 40 --speed-frames 300 --json
+  gsg bench mapping --ablation-only --preset small --frames 40 --set source.width=160 \
+      --set source.height=120 --json
 """
 
 
@@ -29,6 +37,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--no-feature-off", action="store_true", help="skip the run without feature loss"
     )
+    p.add_argument("--ablation", action="store_true",
+                   help="also run the feature-loss ablation under imperfect masks")  # fmt: skip
+    p.add_argument("--ablation-only", action="store_true",
+                   help="run only the ablation (no quality, revisit or speed runs)")  # fmt: skip
+    p.add_argument("--ablation-masks", nargs="+", metavar="KEY=VALUE",
+                   help="detector overrides of the ablation, e.g. detector.mask_morph=2 "
+                        "detector.split_prob=0.1 (default: the bench's ABLATION_MASKS)")  # fmt: skip
     p.add_argument("--out", metavar="DIR", help="keep the maps here")
     add_config_args(p)
     add_json_arg(p)
@@ -41,7 +56,10 @@ def run(args: argparse.Namespace) -> int:
                         speed_frames=args.speed_frames, train_every=args.train_every,
                         preset=args.preset, extra=args.overrides, config_path=args.config,
                         out_dir=args.out, feature_off_run=not args.no_feature_off,
-                        revisit_frames=args.revisit_frames)  # fmt: skip
+                        revisit_frames=args.revisit_frames,
+                        ablation=args.ablation or args.ablation_only,
+                        ablation_masks=args.ablation_masks,
+                        quality_runs=not args.ablation_only)  # fmt: skip
     if args.json:
         emit_json(rep)
         return 0

@@ -41,6 +41,7 @@ from gsg_core.mapping.densify import (
 from gsg_core.mapping.keyframes import Keyframe, select_keyframes
 from gsg_core.mapping.losses import LossTerms, mapping_loss
 from gsg_core.mapping.masks import MaskCleanConfig, clean_detections
+from gsg_core.mapping.membership import MembershipConfig, MembershipTracker
 from gsg_core.mapping.optim import SelectiveAdam
 from gsg_core.rendering import Renderer
 from gsg_core.types import Camera, Detection, Frame
@@ -82,6 +83,8 @@ class MappingConfig:
     """Colour and feature losses: this x L1 + (1 - this) x (1 - SSIM)."""
     masks: MaskCleanConfig = field(default_factory=MaskCleanConfig)
     """How detection masks are made non-overlapping and cleaned (gsg_core.mapping.masks)."""
+    membership: MembershipConfig = field(default_factory=MembershipConfig)
+    """Gaussians change object by their optimised feature (gsg_core.mapping.membership)."""
     keyframe_every: int = 5
     """n: every n-th mapped frame becomes a keyframe."""
     n_keyframes: int = 4
@@ -431,6 +434,7 @@ class Mapper:
         self.cfg = cfg
         self.renderer = renderer
         self.state = state or MapState()
+        self.membership = MembershipTracker()
 
     def map_frame(self, frame: Frame, detections: list[Detection], pose: np.ndarray) -> FrameReport:
         """Map one frame observed from ``pose`` ([4,4] camera-to-world) with its detections."""
@@ -502,6 +506,8 @@ class Mapper:
         # 6. pruning
         keep = prune_mask(st.gaussians, cfg.prune_opacity, cfg.prune_max_radius)
         keep[: st.frozen_rows] = True  # an update's loaded map is never pruned
+        st.gaussians, keep = self.membership.update(st.gaussians, st.objects, keep, idx, [
+            pixel_ids, *(k.object_ids for k in chosen)], cfg.membership)  # fmt: skip
         rep.n_pruned = int((~keep).sum())
         if rep.n_pruned:
             st.gaussians = st.gaussians.select(keep)

@@ -6,8 +6,13 @@ passes the ground-truth id on (not in the detection, not in its extras, not in t
 by decreasing mask area), so association is still the pipeline's job.
 
 Realism knobs, all off by default and seeded per frame (the same frame always gets the same
-detections): a minimum mask area, dropping detections, confusing a label with a similar one,
-eroding or dilating masks, and splitting a mask in two.
+detections), applied in this order: a minimum mask area; missed detections (``drop_prob``);
+merged neighbours (``merge_prob``: two objects whose masks touch reported as one detection);
+label confusion with a similar label; dilated or eroded masks (``mask_morph``, varied per
+detection by ``morph_jitter``); a mask split in two (``split_prob``). The knobs of the first
+release (drop, confusion, split) draw their random numbers from one generator and the merge
+and jitter knobs from a second, so switching one of the latter on leaves the others' draws as
+they were.
 """
 
 from __future__ import annotations
@@ -43,21 +48,37 @@ class GroundTruthDetectorConfig:
     confusion_prob: float = 0.0
     """Probability that a label is replaced by a similar one (SIMILAR_LABELS)."""
     mask_morph: int = 0
-    """Pixels of dilation (> 0) or erosion (< 0) of every mask."""
+    """Pixels of dilation (> 0) or erosion (< 0) of every mask (square structuring element)."""
+    morph_jitter: int = 0
+    """Each detection's dilation is ``mask_morph`` plus an integer drawn uniformly from
+    [-morph_jitter, morph_jitter] (so ``mask_morph: 0, morph_jitter: 2`` mixes masks eroded and
+    dilated by up to 2 px); 0 = every mask gets exactly ``mask_morph``."""
     split_prob: float = 0.0
     """Probability that a mask is cut in two across its longer box side (two detections)."""
+    merge_prob: float = 0.0
+    """Probability that an object is merged with a neighbour: one detection whose mask is the
+    union of both masks, with the label of the larger of the two (by visible pixels). A
+    neighbour is another detected object whose mask comes within ``merge_gap`` pixels; the
+    object picks the neighbour it shares the longest border with, and each object takes part in
+    at most one merge per frame (objects visited by decreasing area)."""
+    merge_gap: int = 1
+    """Pixels (square neighbourhood) within which two masks count as neighbours (>= 1)."""
     seed: int = 0
     """Seed of the random knobs (combined with the frame index)."""
     score: float = 1.0
     """Score given to every detection."""
 
     def __post_init__(self) -> None:
-        for k in ("drop_prob", "confusion_prob", "split_prob"):
+        for k in ("drop_prob", "confusion_prob", "split_prob", "merge_prob"):
             v = getattr(self, k)
             if not 0.0 <= v <= 1.0:
                 raise ConfigError(f"detector.{k}: must be in [0, 1], got {v}")
         if self.min_area < 0:
             raise ConfigError(f"detector.min_area: must be >= 0, got {self.min_area}")
+        if self.morph_jitter < 0:
+            raise ConfigError(f"detector.morph_jitter: must be >= 0, got {self.morph_jitter}")
+        if self.merge_gap < 1:
+            raise ConfigError(f"detector.merge_gap: must be >= 1, got {self.merge_gap}")
 
 
 def mask_box(mask: np.ndarray) -> np.ndarray:
@@ -95,6 +116,32 @@ def split_mask(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
+def merge_pairs(
+    masks: list[np.ndarray], merge: list[bool], gap: int
+) -> list[tuple[int, int]]:
+    """Pairs (i, j) of masks to report as one detection: every i with ``merge[i]`` (in list
+    order) takes the not yet paired neighbour j (a mask within ``gap`` pixels, square
+    neighbourhood) with which it shares the most pixels of ``i`` dilated by ``gap``; masks
+    without such a neighbour stay alone."""
+    paired: set[int] = set()
+    pairs: list[tuple[int, int]] = []
+    for i, m in enumerate(masks):
+        if not merge[i] or i in paired:
+            continue
+        grown = morph(m, gap) & ~m
+        best, best_n = -1, 0
+        for j, o in enumerate(masks):
+            if j == i or j in paired:
+                continue
+            n = int((grown & o).sum())
+            if n > best_n:
+                best, best_n = j, n
+        if best >= 0:
+            paired.update((i, best))
+            pairs.append((i, best))
+    return pairs
+
+
 def _similar(label: str) -> tuple[str, ...]:
     for g in SIMILAR_LABELS:
         if label in g:
@@ -119,13 +166,14 @@ class GroundTruthDetector:
         ids = frame.instance_ids
         labels = frame.instance_labels or {}
         rng = np.random.default_rng([cfg.seed, frame.index])
+        rng2 = np.random.default_rng([cfg.seed, frame.index, 1])  # merge and jitter knobs
         present, counts = np.unique(ids[ids > 0], return_counts=True)
-        out: list[tuple[int, Detection]] = []
+        kept: list[tuple[int, int, str, np.ndarray, np.ndarray]] = []
         for oid, count in zip(present.tolist(), counts.tolist(), strict=True):
             # draw every random number for every object so that one knob does not shift another
-            u_drop, u_conf, u_split = rng.random(3)
-            pick = rng.random()
-            if count < cfg.min_area or u_drop < cfg.drop_prob:
+            u = rng.random(4)  # drop, confusion, split, label pick
+            u2 = rng2.random(2)  # merge, morph jitter
+            if count < cfg.min_area or u[0] < cfg.drop_prob:
                 continue
             label = labels.get(int(oid))
             if label is None:
@@ -133,15 +181,29 @@ class GroundTruthDetector:
                     f"frame {frame.index} ({frame.name or 'unnamed'}): instance id {oid} has no label "
                     "in instance_labels"
                 )
-            if u_conf < cfg.confusion_prob:
+            kept.append((count, oid, label, u, u2))
+        masks = [ids == k[1] for k in kept]
+        by_area = sorted(range(len(kept)), key=lambda i: -kept[i][0])
+        pairs = merge_pairs([masks[i] for i in by_area],
+                            [kept[i][4][0] < cfg.merge_prob for i in by_area], cfg.merge_gap)
+        absorbed: dict[int, int] = {}  # object position -> the position of the one it joins
+        for a, b in pairs:
+            lead, other = sorted((by_area[a], by_area[b]), key=lambda i: (-kept[i][0], i))
+            absorbed[other] = lead
+            masks[lead] = masks[lead] | masks[other]
+        out: list[tuple[int, Detection]] = []
+        for i, (_, _, label, u, u2) in enumerate(kept):
+            if i in absorbed:
+                continue
+            if u[1] < cfg.confusion_prob:
                 alts = _similar(label)
                 if alts:
-                    label = alts[int(pick * len(alts)) % len(alts)]
-            mask = morph(ids == oid, cfg.mask_morph)
-            masks = (
-                list(split_mask(mask)) if (u_split < cfg.split_prob and mask.sum() >= 2) else [mask]
-            )
-            for m in masks:
+                    label = alts[int(u[3] * len(alts)) % len(alts)]
+            j = cfg.morph_jitter
+            px = cfg.mask_morph + (min(int(u2[1] * (2 * j + 1)), 2 * j) - j if j else 0)
+            mask = morph(masks[i], px)
+            split = u[2] < cfg.split_prob and mask.sum() >= 2
+            for m in list(split_mask(mask)) if split else [mask]:
                 area = int(m.sum())
                 if area == 0 or area < cfg.min_area:
                     continue
