@@ -9,13 +9,13 @@ import torch
 
 from gsg_core.errors import ShapeError
 from gsg_core.geometry import look_at_np
+from gsg_core.mapping.pose_solver import tracking_mask
 from gsg_core.mapping.tracking import (
     Tracker,
     TrackingConfig,
     constant_velocity_guess,
     pose_error,
     refine_pose,
-    tracking_mask,
 )
 from gsg_core.types import Camera, Frame, PoseSource
 
@@ -94,7 +94,7 @@ def _textured_view(renderer, boxes=(ds.BOX1, ds.BOX2), smooth=False):
 
 def test_image_jacobian_matches_finite_differences(renderer):
     from gsg_core.geometry import se3_exp
-    from gsg_core.mapping.tracking import _render_error, image_jacobian
+    from gsg_core.mapping.pose_solver import _render_error, image_jacobian
 
     g = _textured_view(renderer, boxes=(), smooth=True)  # wall, floor: smooth in the pose
     pose = ds.true_pose()
@@ -153,7 +153,7 @@ def test_image_jacobian_recovers_a_perturbation_on_a_textured_map(renderer, seed
 def test_lm_increment_solves_the_damped_weighted_least_squares_problem():
     """delta minimises sum w (r + J delta)^2 + damping delta^T diag(H) delta: numpy's least
     squares on the stacked system sqrt(w) J, sqrt(damping diag H) gives the same delta."""
-    from gsg_core.mapping.tracking import _lm_increment
+    from gsg_core.mapping.pose_solver import _lm_increment
 
     rng = np.random.default_rng(0)
     J = rng.normal(size=(50, 4, 6)) * rng.uniform(0.1, 10.0, size=6)  # unevenly scaled columns
@@ -174,7 +174,7 @@ class _StubProblem:
     of the requested pose, and the truncated loss of a pose is given by ``loss(pose)``."""
 
     def __init__(self, loss, cfg):
-        from gsg_core.mapping.tracking import _View
+        from gsg_core.mapping.pose_solver import _View
 
         self.cfg, self.loss, self.jacobians = cfg, loss, 0
         gen = torch.Generator().manual_seed(0)
@@ -195,7 +195,7 @@ class _StubProblem:
 
 
 def test_damped_step_accepts_only_a_lower_loss():
-    from gsg_core.mapping.tracking import _damped_step, _LMState
+    from gsg_core.mapping.pose_solver import _damped_step, _LMState
 
     cfg = TrackingConfig(lm_retries=2, jacobian_every=3)
     inl = torch.ones(1, 10, dtype=torch.bool)
@@ -220,7 +220,7 @@ def test_damped_step_accepts_only_a_lower_loss():
 
 
 def test_downsample_observation_blocks_and_edges():
-    from gsg_core.mapping.tracking import downsample_observation
+    from gsg_core.mapping.pose_solver import downsample_observation
 
     cam = Camera(fx=100.0, fy=90.0, cx=41.0, cy=30.0, width=81, height=60)
     rgb = torch.rand(60, 81, 3)

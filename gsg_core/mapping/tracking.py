@@ -1,204 +1,63 @@
-"""Camera pose refinement by rendering with the Gaussians fixed.
+"""Per-sequence camera tracking: initial poses, coarse-to-fine refinement, lost frames.
 
-The pose of a frame is ``pose = init_pose @ se3_exp(xi)`` (increment on the right, in the camera
-frame, docs/conventions.md) and ``xi = (rho, phi)`` [6] minimises
+:class:`Tracker` is what the run loop calls for every frame. It refines the frame's pose against
+the map with :func:`gsg_core.mapping.pose_solver.refine_pose` (the loss, its optimisers and the
+image pyramid are described there) unless the source's pose is ground truth, tracking is
+disabled, or the map is empty, and records the pose for the next frame.
 
-    L(xi) = sum_p  m_p * (w_c |C_p - C^_p|_1 + w_d |D_p - D^_p / S^_p|)
+**Candidate initial poses**, each [4,4] camera-to-world:
 
-over pixels p, with the map's Gaussians detached. ``|.|_1`` of the colour sums the three channels.
-The rendered depth is divided by the silhouette (``normalize_depth``): ``D^ = sum w z`` is biased
-low by ``(1 - S^) z``, up to 3 cm at 3 m for S^ = 0.99, which would pull the camera backwards.
-The pixel mask is
+- ``source``: the source's pose when it has an odometry pose (VIO; or, with ``odometry_init:
+  relative``, the odometry's motion since the previous frame applied to the previous pose);
+- ``odometry``: frame-to-frame RGB-D odometry (:func:`gsg_core.mapping.odometry.rgbd_odometry`,
+  finest level ``odometry_width`` px, started from the constant-velocity motion) between the
+  previous frame and this one, chained from the previous frame's pose, when ``frame_odometry`` is
+  on and its fitness is at least ``odometry_min_fitness``;
+- ``constant_velocity``: ``T_k = T_{k-1} (T_{k-2}^{-1} T_{k-1})`` from the previous poses
+  (:func:`constant_velocity_guess`); the identity for the first frame of an unposed stream (it
+  defines the map frame).
 
-    m_p = (S^_p > silhouette_threshold) and (D_p > 0) and not outlier_p
+**Start rule**: with several candidates the refinement starts from the one with the lowest
+rendered error at the pyramid's coarsest level (:func:`gsg_core.mapping.pose_solver.compare_poses`:
+one common pixel set, errors truncated at the outlier threshold); ties and an empty common set
+keep the order above.
 
-**Outlier rule** (so that changed objects do not drag the pose): with e_p the bracket above at the
-current iterate, a pixel is an outlier when
+**Lost rule**: a frame is lost when the refinement returns no refined pose (fewer than
+``min_pixels`` valid pixels, or a correction beyond ``max_correction_*``), or when its final error
+exceeds ``lost_factor`` x the median final error of the last ``lost_window`` frames that were not
+lost (from the third such frame on: a view the map explains several times worse than its
+neighbours is a wrong minimum or an unmapped place). A lost frame is logged as a warning
+(``frame K: tracking lost (reason)``), gets ``lost`` and ``refined = False`` in its
+:class:`TrackingResult`, and takes the frame-to-frame odometry's pose chained from the previous
+pose (else its initial pose) instead of a pose the map explained badly.
 
-    e_p > max(outlier_factor * median{ e_q : S^_q > threshold and D_q > 0 }, outlier_floor)
-
-with outlier_factor = 3 and outlier_floor = 0.02 (the floor keeps a near-perfect fit, whose median
-error is almost 0, from rejecting everything).
-
-The median is recomputed every iteration, so the threshold shrinks as the pose converges and stays
-relative to how well the view is explained. A moved or vanished object leaves a region where the
-observed depth differs from the rendered one by decimetres while the rest of the view differs by
-millimetres to centimetres; those pixels are far in the tail and drop out. ``outlier_factor <= 0``
-switches the rule off.
-
-**Optimisers** (``method``):
-
-- ``gauss_newton`` (default): Levenberg-Marquardt on the same masked L1 loss by iteratively
-  reweighted least squares. With r [M,4] the residuals of the inlier pixels, W their weights
-  ``1 / max(|r|, eps)`` and J [M,4,6] their Jacobian, a step is
-
-      delta = -(H + lambda diag H)^-1 J^T W r,    H = J^T W J,    pose <- pose @ se3_exp(delta).
-
-  J is analytic, from the rendered image's gradients (``jacobian: image_gradient``,
-  :func:`image_jacobian`), or from six extra forward renders at ``pose @ se3_exp(h e_k)``
-  (``finite_difference``); neither needs a backward pass, so both work with every backend. A
-  step is kept only if it lowers the loss truncated at the current outlier threshold (then
-  lambda /= 3); otherwise lambda grows 10x and the step is retried, at most ``lm_retries``
-  times. It runs in two stages: first without the outlier rule until it converges (plain L1 is
-  already robust enough to get close, and it has none of the false minima where a wrong pose
-  declares the informative edge pixels outliers and keeps itself), then with the rule from there
-  (removes the remaining pull of changed regions). From a 3-5 cm / 2-3 degree error it takes
-  8-12 iterations in all.
-- ``adam``: the SplaTAM-style first-order loop, Adam on ``rho`` and ``phi`` with their own learning
-  rates (decayed by ``lr_decay`` per step), gradients through the renderer. Adequate for the small
-  errors of a constant-velocity guess; from centimetres away it needs hundreds of steps, because a
-  small pitch and a sideways shift move a distant view almost identically and first-order steps
-  zig-zag along that valley.
-
-Both stop after ``iterations`` steps, or earlier when a step moved the pose less than
-``converge_translation`` and ``converge_rotation`` (``converge_patience`` steps in a row for Adam,
-one for Gauss-Newton). The returned pose is the best iterate seen. A correction larger than
-``max_correction_translation`` / ``max_correction_rotation`` (15 cm / 0.1 rad, beyond any plausible
-odometry error) is rejected and the initial pose kept: it means the map does not explain the view.
-
-**Initial pose**: the source's pose when it has one (odometry / VIO; or, with ``odometry_init:
-relative``, the odometry's motion since the previous frame applied to the previous refined pose);
-otherwise a constant-velocity guess ``T_k = T_{k-1} (T_{k-2}^{-1} T_{k-1})`` from the previous
-refined poses (:func:`constant_velocity_guess`).
+**Never worse than the input**: with an odometry source and ``keep_better_input``, the source's
+pose and the refined pose are compared by :func:`compare_poses` at the finest level; the source's
+pose is kept (``kept_input``) when its error is not higher.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, replace
-from typing import Literal, NamedTuple
+from dataclasses import replace
 
 import numpy as np
 import torch
 
-from gsg_core.errors import ConfigError, ShapeError, SourceError
+from gsg_core.errors import SourceError
 from gsg_core.gaussians import Gaussians
-from gsg_core.geometry import invert_pose_np, se3_exp, so3_log_np
+from gsg_core.geometry import invert_pose_np
+from gsg_core.mapping.odometry import rgbd_odometry
+from gsg_core.mapping.pose_solver import compare_poses, pose_error, pyramid_factors, refine_pose
+from gsg_core.mapping.tracking_config import TrackingConfig, TrackingResult
 from gsg_core.rendering import Renderer
-from gsg_core.types import Camera, Frame, PoseSource
+from gsg_core.types import Frame, PoseSource
+
+__all__ = ["Tracker", "TrackingConfig", "TrackingResult", "constant_velocity_guess",
+           "frame_tensors", "pose_error", "refine_pose"]  # fmt: skip
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class TrackingConfig:
-    """Pose refinement parameters."""
-
-    enabled: bool = True
-    """Refine poses whose source is odometry or none (ground-truth poses are used as given)."""
-    method: Literal["gauss_newton", "adam"] = "gauss_newton"
-    """Optimiser: Levenberg-Marquardt/IRLS with finite-difference Jacobians, or Adam (module doc)."""
-    iterations: int = 40
-    """Maximum optimisation steps per frame (Gauss-Newton usually stops after 5-8)."""
-    silhouette_threshold: float = 0.99
-    """Only pixels with rendered silhouette above this enter the tracking loss."""
-    w_color: float = 0.5
-    """Weight of the colour L1 term."""
-    w_depth: float = 1.0
-    """Weight of the depth L1 term."""
-    lr_translation: float = 0.002
-    """Adam: learning rate of the translation part rho of the increment (metres per step)."""
-    lr_rotation: float = 0.002
-    """Adam: learning rate of the rotation part phi of the increment (radians per step)."""
-    lr_decay: float = 0.97
-    """Adam: both learning rates are multiplied by this after every step."""
-    lm_damping: float = 1e-3
-    """Gauss-Newton: initial Levenberg-Marquardt damping (relative to the Hessian's diagonal)."""
-    lm_retries: int = 6
-    """Gauss-Newton: how often a rejected step is retried with 10x the damping before stopping."""
-    fd_step: float = 2e-3
-    """Gauss-Newton: finite-difference step of the Jacobian (metres and radians)."""
-    jacobian: Literal["image_gradient", "finite_difference"] = "image_gradient"
-    """Gauss-Newton: residual Jacobian from six extra renders, or analytically from the rendered
-    image's gradients (one render per step; see image_jacobian)."""
-    polish: bool = False
-    """Gauss-Newton with image_gradient: when it has converged, go on with finite-difference
-    Jacobians until those converge too (costs six renders a step; recovers the exact minimum
-    where the first-order image model stalls, e.g. on coarse maps of untextured scenes)."""
-    jacobian_every: int = 1
-    """Gauss-Newton: reuse the Jacobian for this many steps (a rejected step refreshes it first)."""
-    downsample: int = 0
-    """Refine on the observation reduced by this integer factor (blocks of k x k pixels), rendered
-    with the intrinsics scaled to match; 1 = full resolution; 0 = the largest factor that keeps
-    the image at least 160 px wide (at 320x240 half resolution was as accurate, 0.49 against
-    0.48 cm, at half the time; at 160x120 it was worse, 1.05 against 0.93 cm)."""
-    irls_eps_color: float = 0.01
-    """Gauss-Newton: colour residuals below this get the IRLS weight of this value (L1 near 0)."""
-    irls_eps_depth: float = 0.005
-    """Gauss-Newton: depth residuals below this (metres) get the IRLS weight of this value."""
-    converge_translation: float = 1e-4
-    """Convergence: the translation step of an iteration is below this (metres) ..."""
-    converge_rotation: float = 1e-4
-    """... and its rotation step below this (radians) ..."""
-    converge_patience: int = 3
-    """... for this many consecutive iterations (Adam; Gauss-Newton stops at the first)."""
-    outlier_factor: float = 3.0
-    """A pixel whose error exceeds this x the median pixel error is left out; <= 0 disables."""
-    outlier_floor: float = 0.02
-    """The outlier threshold is at least this (an almost perfect fit has a median error near 0)."""
-    max_correction_translation: float = 0.15
-    """A refinement that moves the camera further than this (metres) is rejected (guess kept)."""
-    max_correction_rotation: float = 0.1
-    """A refinement that turns the camera more than this (radians) is rejected (guess kept)."""
-    min_pixels: int = 200
-    """Fewer valid pixels than this: the frame is not refined (the initial pose is kept)."""
-    normalize_depth: bool = True
-    """Compare D_obs with D^/S^ instead of D^ (D^ = sum w z is biased low by (1 - S^) z)."""
-    odometry_init: Literal["source", "relative"] = "source"
-    """Initial pose with odometry: the source's pose as given, or its motion since the previous
-    frame applied to the previous refined pose (removes drift accumulated before that frame)."""
-
-    def __post_init__(self) -> None:
-        if self.jacobian_every < 1:
-            raise ConfigError(f"tracking.jacobian_every must be >= 1, got {self.jacobian_every}")
-        if self.downsample < 0:
-            raise ConfigError(f"tracking.downsample must be >= 0 (0 = auto), got {self.downsample}")
-        for name in ("iterations", "w_color", "w_depth", "lm_retries", "converge_translation",
-                     "converge_rotation", "outlier_floor", "min_pixels"):  # fmt: skip
-            if not getattr(self, name) >= 0 or not np.isfinite(getattr(self, name)):
-                raise ConfigError(f"tracking.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("lr_translation", "lr_rotation", "lm_damping", "fd_step", "irls_eps_color",
-                     "irls_eps_depth", "max_correction_translation",
-                     "max_correction_rotation"):  # fmt: skip
-            if not getattr(self, name) > 0 or not np.isfinite(getattr(self, name)):
-                raise ConfigError(f"tracking.{name} must be > 0, got {getattr(self, name)}")
-        if not 0.0 <= self.silhouette_threshold <= 1.0:
-            raise ConfigError(
-                f"tracking.silhouette_threshold must be in [0, 1], got {self.silhouette_threshold}"
-            )
-        if not 0.0 < self.lr_decay <= 1.0:
-            raise ConfigError(f"tracking.lr_decay must be in (0, 1], got {self.lr_decay}")
-        if self.converge_patience < 1:
-            raise ConfigError(
-                f"tracking.converge_patience must be >= 1, got {self.converge_patience}"
-            )
-        if np.isnan(self.outlier_factor):
-            raise ConfigError("tracking.outlier_factor must be a number (<= 0 disables), got nan")
-
-
-@dataclass
-class TrackingResult:
-    """Outcome of refining one frame's pose.
-
-    pose, init_pose: [4,4] float64 camera-to-world
-    """
-
-    pose: np.ndarray
-    init_pose: np.ndarray
-    iterations: int
-    """Optimisation steps taken."""
-    converged: bool
-    """Stopped by the convergence test (not by the iteration limit)."""
-    initial_loss: float
-    """Mean masked pixel error at the initial pose."""
-    final_loss: float
-    """Mean masked pixel error at the returned pose."""
-    inlier_fraction: float
-    """Fraction of silhouette/depth-valid pixels kept by the outlier rule at the returned pose."""
-    refined: bool
-    """False when the frame had too few valid pixels and the initial pose was returned."""
-    seconds: float
 
 
 def frame_tensors(
@@ -214,520 +73,6 @@ def frame_tensors(
     )
     return rgb, depth
 
-
-def tracking_mask(
-    err: torch.Tensor, silhouette: torch.Tensor, obs_depth: torch.Tensor, cfg: TrackingConfig
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """(valid [H,W] bool, inlier [H,W] bool) for the tracking loss (the rule of the module docstring).
-
-    valid = silhouette above threshold and observed depth present; inlier = valid and not an
-    outlier (error above ``outlier_factor`` x the median error over valid pixels).
-    """
-    valid = (silhouette > cfg.silhouette_threshold) & (obs_depth > 0)
-    if cfg.outlier_factor <= 0 or not bool(valid.any()):
-        return valid, valid
-    thr = max(cfg.outlier_factor * float(err.detach()[valid].median()), cfg.outlier_floor)
-    return valid, valid & (err.detach() <= thr)
-
-
-def _render_error(
-    renderer: Renderer,
-    g: Gaussians,
-    camera: Camera,
-    pose: torch.Tensor,
-    rgb: torch.Tensor,
-    depth: torch.Tensor,
-    cfg: TrackingConfig,
-):
-    """Render at ``pose`` [4,4] and return (residuals [H,W,4] = (w_c (C^-C), w_d (D^-D)),
-    per-pixel error e [H,W], silhouette [H,W], rendered colour [H,W,3], rendered depth [H,W])."""
-    out = renderer.render(g, camera, pose, outputs=_OUTPUTS)
-    d_hat = out.depth / out.silhouette.clamp_min(1e-6) if cfg.normalize_depth else out.depth
-    res = torch.cat([cfg.w_color * (out.color - rgb), cfg.w_depth * (d_hat - depth)[..., None]], -1)
-    return res, res.abs().sum(-1), out.silhouette, out.color, d_hat
-
-
-def image_jacobian(
-    color: torch.Tensor,
-    depth: torch.Tensor,
-    valid: torch.Tensor,
-    camera: Camera,
-    w_color: float,
-    w_depth: float,
-    edge_jump: float = 0.05,
-) -> torch.Tensor:
-    """Analytic residual Jacobian [H,W,4,6] of a rendered view w.r.t. the pose increment xi.
-
-    color: [H,W,3] and depth: [H,W] rendered at the current pose, valid: [H,W] bool (pixels whose
-    surface is rendered). For ``pose @ se3_exp(xi)`` the surface point p seen at a pixel moves in
-    camera coordinates to p' = p - rho + p x phi; it is then seen at u' = pi(p') with depth z'.
-    To first order the new render at pixel u is the old one at u - du, so
-        dC/dxi = -grad C . du/dxi,    dD/dxi = -grad D . du/dxi + dz/dxi,
-    with the image gradients by central differences. Pixels at an occlusion edge (the second
-    difference of the depth along a row or column above ``edge_jump`` m or 2 % of the depth) or
-    next to an invalid pixel get a zero row: there the render changes by occlusion, which no
-    image gradient describes.
-    """
-    H, W = depth.shape
-    dt = torch.float64
-    c, z = color.to(dt), depth.to(dt)
-    v = (torch.arange(H, dtype=dt) + 0.5)[:, None].expand(H, W)
-    u = (torch.arange(W, dtype=dt) + 0.5)[None, :].expand(H, W)
-    fx, fy = float(camera.fx), float(camera.fy)
-    x = (u - float(camera.cx)) / fx * z
-    y = (v - float(camera.cy)) / fy * z
-    zs = z.clamp_min(1e-6)
-    ok = _first_order_pixels(valid, z, torch.clamp(0.02 * zs, min=edge_jump))
-    dp = _point_motion(x, y, z)
-    du = (fx / zs)[..., None] * dp[..., 0, :] - (fx * x / zs**2)[..., None] * dp[..., 2, :]
-    dv = (fy / zs)[..., None] * dp[..., 1, :] - (fy * y / zs**2)[..., None] * dp[..., 2, :]
-    gcx = torch.stack([_central_difference(c[..., k], 1) for k in range(3)], -1)  # [H,W,3]
-    gcy = torch.stack([_central_difference(c[..., k], 0) for k in range(3)], -1)
-    gdx, gdy = _central_difference(z, 1), _central_difference(z, 0)
-    jc = -(gcx[..., None] * du[..., None, :] + gcy[..., None] * dv[..., None, :])  # [H,W,3,6]
-    jd = -(gdx[..., None] * du + gdy[..., None] * dv) + dp[..., 2, :]  # [H,W,6]
-    J = torch.cat([w_color * jc, w_depth * jd[..., None, :]], -2)
-    return (J * ok[..., None, None]).to(torch.float32)
-
-
-def _central_difference(a: torch.Tensor, dim: int) -> torch.Tensor:
-    """(a[i+1] - a[i-1]) / 2 of a [H,W] image along its columns (dim 1) or rows (dim 0); 0 on the
-    first and last column (row)."""
-    g = torch.zeros_like(a)
-    if dim == 1:
-        g[:, 1:-1] = (a[:, 2:] - a[:, :-2]) / 2
-    else:
-        g[1:-1] = (a[2:] - a[:-2]) / 2
-    return g
-
-
-def _first_order_pixels(valid: torch.Tensor, z: torch.Tensor, tol: torch.Tensor) -> torch.Tensor:
-    """[H,W] bool: the pixels an image gradient describes.
-
-    valid: [H,W] bool; z: [H,W] depth (metres); tol: [H,W] largest allowed bend (metres). A pixel
-    is kept when it and its four neighbours are valid, it is off the image border, and the second
-    difference z[i-1] - 2 z[i] + z[i+1] along its row and its column is at most ``tol``: an
-    occlusion edge bends the depth profile, a slanted plane (a floor seen at a grazing angle,
-    whose neighbours differ by decimetres at low resolution) keeps it straight.
-    """
-    ok = valid.clone()
-    ok[:, 0] = ok[:, -1] = ok[0, :] = ok[-1, :] = False
-    for dim in (0, 1):
-        ok &= torch.roll(valid, 1, dim) & torch.roll(valid, -1, dim)
-        bend = torch.roll(z, 1, dim) - 2 * z + torch.roll(z, -1, dim)
-        ok &= bend.abs() <= tol
-    return ok
-
-
-def _point_motion(x: torch.Tensor, y: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-    """dp'/dxi [H,W,3,6] of the camera-frame points p = (x, y, z) [H,W] each, for
-    p' = p - rho + p x phi: -I for rho, [p]x for phi."""
-    zero, one = torch.zeros_like(z), torch.ones_like(z)
-    return torch.stack([
-        torch.stack([-one, zero, zero, zero, -z, y], -1),
-        torch.stack([zero, -one, zero, z, zero, -x], -1),
-        torch.stack([zero, zero, -one, -y, x, zero], -1),
-    ], -2)  # fmt: skip
-
-
-_OUTPUTS = frozenset({"color", "depth", "silhouette"})
-
-
-def _check_obs(camera: Camera, rgb: torch.Tensor, depth: torch.Tensor) -> None:
-    H, W = camera.height, camera.width
-    if tuple(rgb.shape) != (H, W, 3) or tuple(depth.shape) != (H, W):
-        raise ShapeError(
-            f"refine_pose: observation must be [{H},{W},3] and [{H},{W}], "
-            f"got {list(rgb.shape)} and {list(depth.shape)}"
-        )
-
-
-AUTO_DOWNSAMPLE_WIDTH = 160
-"""``downsample: 0`` reduces the image by the largest factor that keeps it this wide."""
-
-
-def downsample_observation(
-    camera: Camera, rgb: torch.Tensor, depth: torch.Tensor, k: int
-) -> tuple[Camera, torch.Tensor, torch.Tensor]:
-    """(camera, rgb [H/k,W/k,3], depth [H/k,W/k]) of the observation reduced by blocks of k x k.
-
-    Colour is the block mean. Depth is the block mean where every pixel of the block is valid and
-    the block's depths lie within max(1 cm, 2 % of the depth) of each other, else 0 (invalid): a
-    mean across an occlusion edge is a depth no surface has. The intrinsics are scaled so that a
-    reduced pixel centre is its block's centre (rows and columns beyond a whole block are cut).
-    """
-    if k <= 1:
-        return camera, rgb, depth
-    H, W = camera.height // k, camera.width // k
-    if H < 1 or W < 1:
-        raise ShapeError(f"tracking.downsample={k} leaves no pixels of a "
-                         f"{camera.width}x{camera.height} image")  # fmt: skip
-    c = rgb[: H * k, : W * k].reshape(H, k, W, k, 3).mean((1, 3))
-    blocks = depth[: H * k, : W * k].reshape(H, k, W, k).permute(0, 2, 1, 3).reshape(H, W, k * k)
-    lo, hi = blocks.min(-1).values, blocks.max(-1).values
-    mean = blocks.mean(-1)
-    ok = (lo > 0) & (hi - lo <= torch.clamp(0.02 * mean, min=0.01))
-    d = torch.where(ok, mean, torch.zeros_like(mean))
-    cam = Camera(camera.fx / k, camera.fy / k, camera.cx / k, camera.cy / k, W, H)
-    return cam, c.contiguous(), d.contiguous()
-
-
-def refine_pose(
-    renderer: Renderer,
-    gaussians: Gaussians,
-    camera: Camera,
-    rgb: torch.Tensor,
-    depth: torch.Tensor,
-    init_pose: np.ndarray,
-    cfg: TrackingConfig,
-) -> TrackingResult:
-    """Refine ``init_pose`` ([4,4] camera-to-world) against an observation with the map fixed.
-
-    rgb: [H,W,3] float32 in [0,1]; depth: [H,W] float32 metres (0 = invalid). ``renderer`` follows
-    :mod:`gsg_core.rendering`. Returns the best pose found (see the module docstring).
-    """
-    _check_obs(camera, rgb, depth)
-    k = cfg.downsample or max(1, camera.width // AUTO_DOWNSAMPLE_WIDTH)
-    camera, rgb, depth = downsample_observation(camera, rgb, depth, k)
-    init = np.asarray(init_pose, dtype=np.float64)
-    g = gaussians.detach()
-    if cfg.method == "adam":
-        res = _refine_adam(renderer, g, camera, rgb, depth, init, cfg)
-    else:
-        res = _refine_gauss_newton(renderer, g, camera, rgb, depth, init, cfg)
-    dt, dr = pose_error(res.pose, init)
-    if res.refined and (dt > cfg.max_correction_translation or dr > cfg.max_correction_rotation):
-        # a correction larger than any plausible initial error: the view is not explained by the
-        # map (unmapped area, large change) and the optimum is not the pose; keep the guess
-        log.debug("tracking: correction %.3f m / %.3f rad rejected", dt, dr)
-        return replace(res, pose=init, refined=False)
-    return res
-
-
-def _not_refined(init: np.ndarray, t0: float) -> TrackingResult:
-    nan = float("nan")
-    return TrackingResult(init, init, 0, False, nan, nan, 0.0, False, time.perf_counter() - t0)
-
-
-def _refine_gauss_newton(renderer: Renderer, g: Gaussians, camera: Camera, rgb: torch.Tensor,
-                         depth: torch.Tensor, init: np.ndarray,
-                         cfg: TrackingConfig) -> TrackingResult:  # fmt: skip
-    """Levenberg-Marquardt / IRLS refinement of ``init`` [4,4] (module docstring).
-
-    Renders at the initial pose and gives up (the initial pose, ``refined=False``) with fewer than
-    ``min_pixels`` inliers; otherwise runs the stages of :func:`_stages`, each from where the one
-    before stopped, and reports the mean inlier error at the initial and the final pose under the
-    full outlier rule.
-    """
-    t0 = time.perf_counter()
-    problem = _PoseProblem(renderer, g, camera, rgb, depth, cfg)
-    with torch.no_grad():
-        view = problem.render(init)
-        _, inl, _ = problem.masks(view, cfg)
-        if int(inl.sum()) < cfg.min_pixels:
-            return _not_refined(init, t0)
-        initial_loss = float(view.error[inl].mean())
-        steps, converged = 0, False
-        for stage_cfg in _stages(cfg):
-            view, steps, converged = _run_stage(problem, view, stage_cfg, steps)
-        valid, inl, _ = problem.masks(view, cfg)
-        final_loss = float(view.error[inl].mean()) if bool(inl.any()) else float("nan")
-        inlier_fraction = int(inl.sum()) / max(int(valid.sum()), 1)
-    return TrackingResult(
-        np.asarray(view.pose, dtype=np.float64),
-        init,
-        steps,
-        converged,
-        initial_loss,
-        final_loss,
-        inlier_fraction,
-        True,
-        time.perf_counter() - t0,
-    )
-
-
-@dataclass(frozen=True)
-class _View:
-    """A render at one pose compared with the observation.
-
-    pose: [4,4] float64 camera-to-world; residual: [H,W,4] float32 r = (w_c (C^ - C), w_d (D^ - D));
-    error: [H,W] per-pixel error e = |r|_1; silhouette: [H,W] S^; color: [H,W,3] C^;
-    depth: [H,W] D^ (D^ / S^ with ``normalize_depth``).
-    """
-
-    pose: np.ndarray
-    residual: torch.Tensor
-    error: torch.Tensor
-    silhouette: torch.Tensor
-    color: torch.Tensor
-    depth: torch.Tensor
-
-
-@dataclass(frozen=True)
-class _PoseProblem:
-    """What one Gauss-Newton refinement holds fixed: the detached map, the camera, the observation
-    (rgb [H,W,3] in [0,1], depth [H,W] metres, 0 = invalid) and the config."""
-
-    renderer: object
-    gaussians: Gaussians
-    camera: Camera
-    rgb: torch.Tensor
-    depth: torch.Tensor
-    cfg: TrackingConfig
-
-    def render(self, pose: np.ndarray) -> _View:
-        """The view at ``pose`` [4,4] float64 (handed to the renderer as float32)."""
-        p = torch.as_tensor(pose, dtype=torch.float32, device=self.gaussians.means.device)
-        res, e, sil, color, d_hat = _render_error(
-            self.renderer, self.gaussians, self.camera, p, self.rgb, self.depth, self.cfg
-        )
-        return _View(pose, res, e, sil, color, d_hat)
-
-    def masks(
-        self, view: _View, stage_cfg: TrackingConfig
-    ) -> tuple[torch.Tensor, torch.Tensor, float]:
-        """(valid [H,W] bool, inlier [H,W] bool, thr) of ``view`` under ``stage_cfg``'s outlier
-        rule (:func:`tracking_mask`); thr = the largest inlier error (inf without inliers)."""
-        valid, inl = tracking_mask(view.error, view.silhouette, self.depth, stage_cfg)
-        thr = float(view.error[inl].max()) if bool(inl.any()) else float("inf")
-        return valid, inl, thr
-
-    def truncated_loss(self, view: _View, thr: float) -> float:
-        """The loss of the acceptance test: mean of min(e_p, thr) over the pixels with S^_p above
-        the threshold and D_p > 0; inf when fewer than ``min_pixels`` pixels are such."""
-        valid = (view.silhouette > self.cfg.silhouette_threshold) & (self.depth > 0)
-        if int(valid.sum()) < self.cfg.min_pixels:
-            return float("inf")
-        return float(view.error[valid].clamp(max=thr).mean())
-
-    def jacobian(self, view: _View, kind: str) -> torch.Tensor:
-        """Residual Jacobian dr/dxi [H,W,4,6] at ``view.pose``.
-
-        ``image_gradient``: the analytic one of the colour and depth rendered there
-        (:func:`image_jacobian`, no render). ``finite_difference``: forward differences
-        (r(pose @ se3_exp(h e_k)) - r(pose)) / h for k = 1..6, h = ``fd_step`` (six renders).
-        """
-        cfg = self.cfg
-        if kind == "image_gradient":
-            valid = view.silhouette > cfg.silhouette_threshold
-            return image_jacobian(
-                view.color, view.depth, valid, self.camera, cfg.w_color, cfg.w_depth
-            )
-        h = cfg.fd_step
-        cols = []
-        for k in range(6):
-            xi = torch.zeros(6, dtype=torch.float64)
-            xi[k] = h
-            shifted = self.render(view.pose @ se3_exp(xi).numpy())
-            cols.append((shifted.residual - view.residual) / h)
-        return torch.stack(cols, -1)
-
-
-def _stages(cfg: TrackingConfig) -> list[TrackingConfig]:
-    """The configs of the Gauss-Newton stages: first without the outlier rule (plain L1 is robust
-    enough to get close and has none of the false minima where a wrong pose declares the
-    informative pixels outliers and keeps itself), then with it; one stage when it is off."""
-    first = [replace(cfg, outlier_factor=0.0)] if cfg.outlier_factor > 0 else []
-    return [*first, cfg]
-
-
-@dataclass
-class _LMState:
-    """Levenberg-Marquardt state carried from step to step within one stage."""
-
-    damping: float
-    """lambda, relative to the Hessian's diagonal."""
-    kind: str
-    """The Jacobian in use: ``image_gradient`` or ``finite_difference``."""
-    polish: bool
-    """Once ``kind`` has converged, go on with finite-difference Jacobians."""
-    jac: torch.Tensor | None = None
-    """The Jacobian [H,W,4,6] being reused; None: compute one at the next step."""
-    age: int = 0
-    """Steps taken since ``jac`` was computed."""
-
-
-class _Step(NamedTuple):
-    """Outcome of one damped step (:func:`_damped_step`)."""
-
-    view: _View | None
-    """The view at the accepted pose; None when no damping tried lowered the loss."""
-    delta: torch.Tensor
-    """The last increment tried, [6] float64 (rho, phi)."""
-    loss: float
-    """The truncated loss at the pose the step started from."""
-
-
-def _run_stage(
-    problem: _PoseProblem, view: _View, stage_cfg: TrackingConfig, steps: int
-) -> tuple[_View, int, bool]:
-    """Damped Gauss-Newton steps from ``view`` under ``stage_cfg``'s outlier rule.
-
-    ``steps``: steps taken by the stages before. The stage ends when it has converged (for the
-    Jacobian kind it polishes with too, with ``polish``), after ``iterations`` steps in all, or when
-    an accepted pose keeps fewer than ``min_pixels`` inliers. A step with no acceptable increment
-    counts as converged (a minimum to the damping's scale). Returns (the view at the last
-    accepted pose, steps in all, converged).
-    """
-    cfg = problem.cfg
-    lm = _LMState(cfg.lm_damping, cfg.jacobian, cfg.polish and cfg.jacobian == "image_gradient")
-    _, inl, thr = problem.masks(view, stage_cfg)
-    converged = False
-    while steps < cfg.iterations:
-        if converged:
-            if not lm.polish:
-                break
-            # the first-order image model can stall short of the minimum: finish it with
-            # finite-difference Jacobians from where it stopped
-            lm = replace(
-                lm, damping=cfg.lm_damping, kind="finite_difference", polish=False, jac=None
-            )
-            converged = False
-        step = _damped_step(problem, view, inl, thr, lm)
-        steps += 1
-        lm.age += 1
-        log.debug(
-            "gn step %d: accepted=%s lam=%.1e |d_rho|=%.1e |d_phi|=%.1e loss=%.5f",
-            steps,
-            step.view is not None,
-            lm.damping,
-            float(step.delta[:3].norm()),
-            float(step.delta[3:].norm()),
-            step.loss,
-        )
-        if step.view is None:
-            converged = True
-            continue
-        lm.damping = max(lm.damping / 3.0, 1e-9)
-        view = step.view
-        _, inl, thr = problem.masks(view, stage_cfg)
-        if int(inl.sum()) < cfg.min_pixels:
-            break
-        converged = _step_converged(step.delta, cfg)
-    return view, steps, converged
-
-
-def _damped_step(
-    problem: _PoseProblem, view: _View, inl: torch.Tensor, thr: float, lm: _LMState
-) -> _Step:
-    """Try increments from ``view`` until one passes the acceptance test.
-
-    inl: [H,W] bool, the pixels whose residuals enter the normal equations; thr: the truncation of
-    :meth:`_PoseProblem.truncated_loss`. An increment is accepted when the truncated loss at
-    ``view.pose @ se3_exp(delta)`` is below the one at ``view.pose``. A rejected increment from a
-    reused Jacobian recomputes the Jacobian at the same damping; one from a fresh Jacobian
-    multiplies the damping by 10, at most ``lm_retries`` times. Updates ``lm`` (damping, Jacobian).
-    """
-    cfg = problem.cfg
-    r = view.residual[inl]  # [M,4]
-    w = _irls_weights(r, cfg)
-    loss = problem.truncated_loss(view, thr)
-    fresh, tries = False, 0
-    while tries <= cfg.lm_retries:
-        if lm.jac is None or lm.age >= cfg.jacobian_every:
-            lm.jac, lm.age, fresh = problem.jacobian(view, lm.kind), 0, True
-        delta = _lm_increment(lm.jac[inl].double(), w, r.double(), lm.damping)
-        cand = problem.render(view.pose @ se3_exp(delta).numpy())
-        if problem.truncated_loss(cand, thr) < loss:
-            return _Step(cand, delta, loss)
-        if fresh:
-            lm.damping *= 10.0
-            tries += 1
-        else:
-            lm.age = cfg.jacobian_every  # a reused Jacobian failed: refresh it first
-    return _Step(None, delta, loss)
-
-
-def _irls_weights(r: torch.Tensor, cfg: TrackingConfig) -> torch.Tensor:
-    """IRLS weights [M,4] float64 of the L1 loss for residuals r [M,4]: 1 / max(|r|, eps), with
-    eps = ``irls_eps_color`` for the three colour channels and ``irls_eps_depth`` for depth."""
-    eps = torch.tensor(
-        [cfg.irls_eps_color] * 3 + [cfg.irls_eps_depth], dtype=torch.float32, device=r.device
-    )
-    return 1.0 / r.abs().clamp_min(eps).double()
-
-
-def _lm_increment(
-    J: torch.Tensor, w: torch.Tensor, r: torch.Tensor, damping: float
-) -> torch.Tensor:
-    """The damped normal equations' solution delta [6] float64.
-
-    J: [M,4,6] residual Jacobian rows, w: [M,4] IRLS weights, r: [M,4] residuals (float64):
-        H = sum_mc w_mc J_mc^T J_mc,    g = sum_mc w_mc r_mc J_mc,
-        delta = -(H + damping diag(max(diag H, 1e-12)))^-1 g.
-    """
-    H = torch.einsum("mck,mc,mcl->kl", J, w, J)
-    g = torch.einsum("mck,mc,mc->k", J, w, r)
-    A = H + damping * torch.diag(torch.diag(H).clamp_min(1e-12))
-    return -torch.linalg.solve(A, g)
-
-
-def _step_converged(delta: torch.Tensor, cfg: TrackingConfig) -> bool:
-    """The convergence test: the increment delta [6] = (rho, phi) moved the camera less than
-    ``converge_translation`` (metres) and turned it less than ``converge_rotation`` (radians)."""
-    return (
-        float(delta[:3].norm()) < cfg.converge_translation
-        and float(delta[3:].norm()) < cfg.converge_rotation
-    )
-
-
-def _refine_adam(renderer: Renderer, g: Gaussians, camera: Camera, rgb: torch.Tensor,
-                 depth: torch.Tensor, init: np.ndarray, cfg: TrackingConfig) -> TrackingResult:  # fmt: skip
-    t0 = time.perf_counter()
-    dev = g.means.device
-    base = torch.as_tensor(init, dtype=torch.float32, device=dev)
-    rho = torch.zeros(3, dtype=torch.float32, device=dev, requires_grad=True)
-    phi = torch.zeros(3, dtype=torch.float32, device=dev, requires_grad=True)
-    opt = torch.optim.Adam(
-        [{"params": [rho], "lr": cfg.lr_translation}, {"params": [phi], "lr": cfg.lr_rotation}]
-    )
-    best_loss, best_xi, best_inl = float("inf"), torch.zeros(6), 0.0
-    initial_loss = float("nan")
-    calm, converged, steps = 0, False, 0
-    for it in range(max(cfg.iterations, 0) + 1):
-        xi = torch.cat([rho, phi])
-        _, err, sil, _, _ = _render_error(renderer, g, camera, base @ se3_exp(xi), rgb, depth, cfg)
-        valid, inl = tracking_mask(err, sil, depth, cfg)
-        n_valid, n_inl = int(valid.sum()), int(inl.sum())
-        if n_inl < cfg.min_pixels:
-            if it == 0:
-                return _not_refined(init, t0)
-            break
-        loss_sum = (err * inl).sum()
-        loss = float(loss_sum.detach()) / n_inl
-        if it == 0:
-            initial_loss = loss
-        if loss < best_loss:
-            best_loss, best_xi, best_inl = loss, xi.detach().clone(), n_inl / max(n_valid, 1)
-        if it == cfg.iterations or converged:
-            break
-        opt.zero_grad(set_to_none=True)
-        (loss_sum / n_inl).backward()
-        prev = xi.detach().clone()
-        opt.step()
-        for group in opt.param_groups:
-            group["lr"] *= cfg.lr_decay
-        steps += 1
-        with torch.no_grad():
-            d_rho = float((rho - prev[:3]).norm())
-            d_phi = float((phi - prev[3:]).norm())
-        calm = (
-            calm + 1 if (d_rho < cfg.converge_translation and d_phi < cfg.converge_rotation) else 0
-        )
-        converged = calm >= cfg.converge_patience
-    with torch.no_grad():
-        inc = se3_exp(best_xi.to(torch.float64)).cpu().numpy()
-    return TrackingResult(
-        init @ inc,
-        init,
-        steps,
-        converged,
-        initial_loss,
-        best_loss,
-        best_inl,
-        True,
-        time.perf_counter() - t0,
-    )
 
 
 def constant_velocity_guess(previous: list[np.ndarray]) -> np.ndarray | None:
@@ -746,40 +91,74 @@ def constant_velocity_guess(previous: list[np.ndarray]) -> np.ndarray | None:
     return guess
 
 
-def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """(translation distance in metres, rotation angle in radians) between two poses."""
-    d = invert_pose_np(a) @ np.asarray(b, dtype=np.float64)
-    return float(np.linalg.norm(a[:3, 3] - b[:3, 3])), float(np.linalg.norm(so3_log_np(d[:3, :3])))
-
 
 class Tracker:
-    """Per-sequence state around :func:`refine_pose`: initial guesses and the refined trajectory."""
+    """Per-sequence state around :func:`refine_pose`: candidate initial poses, the lost rule and
+    the trajectory (module docstring)."""
 
     def __init__(self, renderer: Renderer, cfg: TrackingConfig) -> None:
         self.renderer = renderer
         self.cfg = cfg
         self.refined: list[np.ndarray] = []
-        """Refined (or given) camera-to-world poses of the frames seen so far, in order."""
-        self._prev_source: np.ndarray | None = None
+        """Camera-to-world poses the frames seen so far were given back with, in order."""
         self.results: list[TrackingResult] = []
+        """One per refined frame, in order."""
+        self.odometry_seconds: list[float] = []
+        """Wall time of each frame-to-frame odometry, seconds."""
+        self._prev_source: np.ndarray | None = None
+        self._prev_frame: Frame | None = None
+        self._good_losses: list[float] = []
 
     def initial_pose(self, frame: Frame) -> np.ndarray:
-        """The starting pose for ``frame`` (source pose, relative odometry, or constant velocity)."""
-        if frame.pose is not None:
-            src = np.asarray(frame.pose, dtype=np.float64)
-            if (
-                self.cfg.odometry_init == "relative"
-                and frame.pose_source == PoseSource.ODOMETRY
-                and self._prev_source is not None
-                and self.refined
-            ):
-                return self.refined[-1] @ (invert_pose_np(self._prev_source) @ src)
+        """The source's (or relative odometry's) pose, else constant velocity (no image work)."""
+        src = self._source_pose(frame)
+        if src is not None:
             return src
         guess = constant_velocity_guess(self.refined)
-        if guess is None:
-            # the first frame of an unposed stream defines the map frame
-            return np.eye(4)
-        return guess
+        return np.eye(4) if guess is None else guess
+
+    def _source_pose(self, frame: Frame) -> np.ndarray | None:
+        if frame.pose is None:
+            return None
+        src = np.asarray(frame.pose, dtype=np.float64)
+        if (self.cfg.odometry_init == "relative" and frame.pose_source == PoseSource.ODOMETRY
+                and self._prev_source is not None and self.refined):  # fmt: skip
+            return self.refined[-1] @ (invert_pose_np(self._prev_source) @ src)
+        return src
+
+    def _frame_odometry(self, frame: Frame) -> np.ndarray | None:
+        """This frame's pose by frame-to-frame odometry from the previous frame and pose; None
+        without a previous frame, with a camera change, or below ``odometry_min_fitness``."""
+        prev = self._prev_frame
+        if not self.cfg.frame_odometry or prev is None or not self.refined:
+            return None
+        if prev.camera != frame.camera:
+            return None
+        t0 = time.perf_counter()
+        cv = None
+        if len(self.refined) >= 2:
+            cv = invert_pose_np(self.refined[-2]) @ self.refined[-1]
+        odo = rgbd_odometry(prev.rgb, prev.depth, frame.rgb, frame.depth, frame.camera, cv,
+                            finest_width=self.cfg.odometry_width)  # fmt: skip
+        self.odometry_seconds.append(time.perf_counter() - t0)
+        if not odo.fitness >= self.cfg.odometry_min_fitness:
+            log.debug("frame %d: frame odometry fitness %.2f too low", frame.index, odo.fitness)
+            return None
+        return self.refined[-1] @ odo.motion
+
+    def _candidates(self, frame: Frame) -> list[tuple[str, np.ndarray]]:
+        """(name, pose [4,4]) of the start candidates, in the order of the module docstring."""
+        out = []
+        src = self._source_pose(frame)
+        if src is not None:
+            out.append(("source", src))
+        odo = self._frame_odometry(frame)
+        if odo is not None:
+            out.append(("odometry", odo))
+        if src is None or odo is None:
+            cv = constant_velocity_guess(self.refined)
+            out.append(("constant_velocity", np.eye(4) if cv is None else cv))
+        return out
 
     def track(
         self,
@@ -789,23 +168,70 @@ class Tracker:
         depth: torch.Tensor | None = None,
     ) -> np.ndarray:
         """The pose to map ``frame`` with: refined unless the source is ground truth, tracking is
-        disabled, or the map is empty. Records it for the next frame's guess."""
+        disabled, or the map is empty (module docstring). Records it for the next frame."""
         if frame.pose is None and not self.cfg.enabled and self.refined:
             raise SourceError(f"frame {frame.index}: the source gives no pose and tracking is "
                               "disabled (set tracking.enabled=true)")  # fmt: skip
-        init = self.initial_pose(frame)
         refine = (
             self.cfg.enabled and frame.pose_source != PoseSource.GROUND_TRUTH and len(gaussians) > 0
         )
         if refine:
             if rgb is None or depth is None:
                 rgb, depth = frame_tensors(frame, gaussians.means.device)
-            res = refine_pose(self.renderer, gaussians, frame.camera, rgb, depth, init, self.cfg)
+            res = self._refine(frame, gaussians, rgb, depth)
             self.results.append(res)
             pose = res.pose
         else:
-            pose = init
+            pose = self.initial_pose(frame)
         if frame.pose is not None:
             self._prev_source = np.asarray(frame.pose, dtype=np.float64)
+        self._prev_frame = frame
         self.refined.append(pose)
         return pose
+
+    def _refine(self, frame: Frame, gaussians: Gaussians, rgb: torch.Tensor,
+                depth: torch.Tensor) -> TrackingResult:  # fmt: skip
+        cfg, cam = self.cfg, frame.camera
+        t0 = time.perf_counter()
+        cands = self._candidates(frame)
+        name, init = cands[0]
+        if len(cands) > 1:
+            k = pyramid_factors(cam.width, cfg)[0]
+            errs = compare_poses(self.renderer, gaussians, cam, rgb, depth,
+                                 [p for _, p in cands], cfg, k)  # fmt: skip
+            name, init = cands[int(np.argmin(errs))]
+            log.debug("frame %d: start errors %s", frame.index,
+                      {n: round(e, 5) for (n, _), e in zip(cands, errs, strict=True)})  # fmt: skip
+        res = replace(refine_pose(self.renderer, gaussians, cam, rgb, depth, init, cfg), start=name)
+        reason = self._lost_reason(res)
+        if reason is not None:
+            odo = dict(cands).get("odometry")
+            fallback = odo if odo is not None else init
+            log.warning("frame %d: tracking lost (%s); pose from %s", frame.index, reason,
+                        "frame-to-frame odometry" if odo is not None else f"the {name} guess")  # fmt: skip
+            res = replace(res, pose=fallback, refined=False, lost=True)
+        else:
+            self._good_losses = [*self._good_losses, res.final_loss][-cfg.lost_window:]
+            src = dict(cands).get("source")
+            if (cfg.keep_better_input and src is not None
+                    and frame.pose_source == PoseSource.ODOMETRY):  # fmt: skip
+                k = pyramid_factors(cam.width, cfg)[-1]
+                e_src, e_ref = compare_poses(self.renderer, gaussians, cam, rgb, depth,
+                                             [src, res.pose], cfg, k)  # fmt: skip
+                if e_src <= e_ref:
+                    res = replace(res, pose=src, refined=False, kept_input=True)
+        return replace(res, seconds=time.perf_counter() - t0)
+
+    def _lost_reason(self, res: TrackingResult) -> str | None:
+        """Why the frame of ``res`` is lost (the lost rule of the module docstring), or None."""
+        if not res.refined:
+            if np.isnan(res.initial_loss):
+                return f"fewer than {self.cfg.min_pixels} pixels the map explains"
+            return "correction beyond tracking.max_correction_translation/rotation"
+        recent = self._good_losses
+        if self.cfg.lost_factor > 0 and len(recent) >= 3:
+            med = float(np.median(recent))
+            if res.final_loss > self.cfg.lost_factor * med:
+                return (f"error {res.final_loss:.4f} > {self.cfg.lost_factor:g} x the recent "
+                        f"median {med:.4f}")  # fmt: skip
+        return None

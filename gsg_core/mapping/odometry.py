@@ -1,0 +1,291 @@
+"""Frame-to-frame RGB-D odometry: coarse-to-fine point-to-plane ICP plus a photometric term.
+
+Given a reference frame (the previous one) and a current frame, :func:`rgbd_odometry` finds the
+motion ``T`` [4,4] that maps the current camera's points into the reference camera, so that
+``pose_cur = pose_ref @ T`` (camera-to-world poses, docs/conventions.md). With p a point
+back-projected from the current depth, q = T p, u = pi(q) its pixel in the reference view and
+(P0, N0, I0) the reference's back-projected points, normals and intensities, the cost is
+
+    E(T) = sum_p  rho(n0(u) . (q - P0(u)))  +  rho(w_photo (I0(u) - I1(p)))
+
+(projective association: ``u`` is recomputed at every iterate; the geometric term uses the
+nearest reference pixel, the photometric one bilinear interpolation), over the current pixels
+whose projection lands on a valid reference pixel with ``|q_z - D0(u)| <= max_depth_diff``.
+``rho`` is Huber's loss with threshold ``huber`` (metres; the photometric residual is scaled to
+metres by ``w_photo``), minimised by iteratively reweighted Gauss-Newton in float64 with the
+left-multiplied increment ``T <- exp(xi) T`` (dq/dxi = [I, -[q]x]).
+
+It runs on an image pyramid (block means, :func:`_pyramid`): the coarsest level first, each level
+from the previous one's motion, so that motions of several pixels at the finest level are a
+fraction of a pixel at the coarsest. The returned fitness is the share of the current frame's
+valid-depth pixels that are geometric inliers at the finest level, an inlier measure for deciding
+whether the motion can be trusted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from gsg_core.errors import ShapeError
+from gsg_core.types import Camera
+
+
+@dataclass(frozen=True)
+class OdometryResult:
+    """Outcome of :func:`rgbd_odometry`.
+
+    motion: [4,4] float64, current camera to reference camera (``pose_cur = pose_ref @ motion``).
+    """
+
+    motion: np.ndarray
+    fitness: float
+    """Geometric inliers at the finest level / valid-depth pixels of the current frame, in [0, 1]."""
+    inlier_rmse: float
+    """RMS point-to-plane distance of those inliers, metres (nan without any)."""
+    iterations: int
+    """Gauss-Newton steps over all levels."""
+
+
+def rgbd_odometry(
+    rgb_ref: np.ndarray,
+    depth_ref: np.ndarray,
+    rgb_cur: np.ndarray,
+    depth_cur: np.ndarray,
+    camera: Camera,
+    init: np.ndarray | None = None,
+    *,
+    finest_width: int = 160,
+    coarsest_width: int = 40,
+    iterations: int = 10,
+    max_depth_diff: float = 0.07,
+    w_photo: float = 0.1,
+    huber: float = 0.02,
+) -> OdometryResult:
+    """The motion between two RGB-D frames of the same camera (module docstring).
+
+    rgb_*: [H,W,3] uint8 (0-255) or float in [0,1]; depth_*: [H,W] metres, 0 = invalid;
+    camera: their intrinsics (H = camera.height, W = camera.width); init: [4,4] starting motion
+    (default identity). The pyramid's finest level is the largest factor-of-two reduction of the
+    input that is at most ``finest_width`` px wide (the input itself when it is narrower), its
+    coarsest the smallest that is at least ``coarsest_width`` px wide. ``iterations``: the most
+    Gauss-Newton steps per level; ``max_depth_diff``: metres, the largest depth disagreement of a
+    correspondence; ``w_photo``: metres per unit of intensity (0-1) of the photometric residual,
+    0 = geometry only; ``huber``: metres.
+    """
+    H, W = camera.height, camera.width
+    for name, a, shape in (("rgb_ref", rgb_ref, (H, W, 3)), ("depth_ref", depth_ref, (H, W)),
+                           ("rgb_cur", rgb_cur, (H, W, 3)), ("depth_cur", depth_cur, (H, W))):  # fmt: skip
+        if tuple(np.shape(a)) != shape:
+            raise ShapeError(f"rgbd_odometry: {name} must be {list(shape)}, got {list(np.shape(a))}")
+    T = np.eye(4) if init is None else np.asarray(init, dtype=np.float64).copy()
+    factors = _level_factors(W, finest_width, coarsest_width)
+    ref = _pyramid(rgb_ref, depth_ref, camera, factors)
+    cur = _pyramid(rgb_cur, depth_cur, camera, factors)
+    steps, fitness, rmse = 0, 0.0, float("nan")
+    args = (max_depth_diff, w_photo, huber)
+    for level_ref, level_cur in zip(ref, cur, strict=True):
+        frame = _RefFrame.of(*level_ref)
+        pts, inten = _current_points(*level_cur)
+        sys = _normal_equations(frame, pts, inten, T, *args)
+        for _ in range(iterations):
+            if sys.inliers < 6:
+                break
+            xi = np.linalg.solve(sys.H + 1e-9 * np.eye(6), -sys.g)
+            for _halving in range(3):  # a step that raises the cost is halved, at most 3 times
+                new = _normal_equations(frame, pts, inten, _se3_exp(xi) @ T, *args)
+                if new.cost <= sys.cost:
+                    break
+                xi = xi / 2
+            else:
+                break
+            T, sys = _se3_exp(xi) @ T, new
+            steps += 1
+            if np.linalg.norm(xi[:3]) < 1e-5 and np.linalg.norm(xi[3:]) < 1e-5:
+                break
+        fitness = sys.inliers / max(len(pts), 1)
+        rmse = float(np.sqrt(sys.sq_geometric / sys.inliers)) if sys.inliers else float("nan")
+    return OdometryResult(T, fitness, rmse, steps)
+
+
+def _level_factors(width: int, finest_width: int, coarsest_width: int) -> list[int]:
+    """Reduction factors of the pyramid, coarsest first: powers of two k with width / k between
+    ``coarsest_width`` and ``finest_width`` (the finest at most ``finest_width``; at least one)."""
+    k = 1
+    while width // k > finest_width and width // (2 * k) >= 1:
+        k *= 2
+    out = [k]
+    while width // (2 * out[0]) >= coarsest_width:
+        out.insert(0, 2 * out[0])
+    return out
+
+
+def _pyramid(rgb: np.ndarray, depth: np.ndarray, camera: Camera, factors: list[int]):
+    """[(camera, intensity [h,w] float64 in [0,1], depth [h,w] float64)] per factor: block means;
+    a depth block that is not entirely valid or spans more than max(1 cm, 2 %) of its depth is 0."""
+    c = np.asarray(rgb, dtype=np.float64)
+    if np.issubdtype(np.asarray(rgb).dtype, np.integer):
+        c = c / 255.0
+    gray = c @ np.array([0.299, 0.587, 0.114])
+    d = np.asarray(depth, dtype=np.float64)
+    out = []
+    for k in factors:
+        h, w = camera.height // k, camera.width // k
+        g = gray[: h * k, : w * k].reshape(h, k, w, k).mean((1, 3))
+        b = d[: h * k, : w * k].reshape(h, k, w, k).transpose(0, 2, 1, 3).reshape(h, w, k * k)
+        lo, hi, mean = b.min(-1), b.max(-1), b.mean(-1)
+        ok = (lo > 0) & (hi - lo <= np.maximum(0.02 * mean, 0.01))
+        cam = Camera(camera.fx / k, camera.fy / k, camera.cx / k, camera.cy / k, w, h)
+        out.append((cam, g, np.where(ok, mean, 0.0)))
+    return out
+
+
+def _backproject(camera: Camera, depth: np.ndarray) -> np.ndarray:
+    """[h,w,3] camera-frame points of a depth image (pixel centres at +0.5)."""
+    h, w = depth.shape
+    u = (np.arange(w) + 0.5 - camera.cx) / camera.fx
+    v = (np.arange(h) + 0.5 - camera.cy) / camera.fy
+    return np.stack([u[None, :] * depth, v[:, None] * depth, depth], -1)
+
+
+@dataclass(frozen=True)
+class _RefFrame:
+    """One pyramid level of the reference frame: camera, depth [h,w], points [h,w,3], unit
+    normals [h,w,3] (0 where undefined), intensity [h,w] and its gradients [h,w] per pixel."""
+
+    camera: Camera
+    depth: np.ndarray
+    points: np.ndarray
+    normals: np.ndarray
+    intensity: np.ndarray
+    gx: np.ndarray
+    gy: np.ndarray
+
+    @staticmethod
+    def of(camera: Camera, intensity: np.ndarray, depth: np.ndarray) -> _RefFrame:
+        P = _backproject(camera, depth)
+        valid = depth > 0
+        dx = np.zeros_like(P)
+        dy = np.zeros_like(P)
+        dx[:, 1:-1] = P[:, 2:] - P[:, :-2]
+        dy[1:-1] = P[2:] - P[:-2]
+        ok = np.zeros_like(valid)
+        ok[1:-1, 1:-1] = (valid[1:-1, 2:] & valid[1:-1, :-2] & valid[2:, 1:-1]
+                          & valid[:-2, 1:-1] & valid[1:-1, 1:-1])  # fmt: skip
+        # neighbours further apart than an occlusion edge allows give no surface normal
+        jump = np.maximum(0.04 * depth, 0.02)
+        ok &= (np.abs(dx[..., 2]) <= jump) & (np.abs(dy[..., 2]) <= jump)
+        n = np.cross(dx, dy)
+        norm = np.linalg.norm(n, axis=-1)
+        ok &= norm > 0
+        n = np.where(ok[..., None], n / np.maximum(norm, 1e-12)[..., None], 0.0)
+        # face the camera: n . p < 0
+        n = np.where((n * P).sum(-1, keepdims=True) > 0, -n, n)
+        gx = np.zeros_like(intensity)
+        gy = np.zeros_like(intensity)
+        gx[:, 1:-1] = (intensity[:, 2:] - intensity[:, :-2]) / 2
+        gy[1:-1] = (intensity[2:] - intensity[:-2]) / 2
+        return _RefFrame(camera, depth, P, n, intensity, gx, gy)
+
+
+def _current_points(camera: Camera, intensity: np.ndarray, depth: np.ndarray):
+    """(points [M,3], intensities [M]) of the current level's valid-depth pixels."""
+    valid = depth > 0
+    return _backproject(camera, depth)[valid], intensity[valid]
+
+
+class _System(NamedTuple):
+    """The IRLS Gauss-Newton system at one motion."""
+
+    H: np.ndarray
+    """[6,6] J^T W J."""
+    g: np.ndarray
+    """[6] J^T W r."""
+    cost: float
+    """Huber cost of the correspondences, plus ``max_depth_diff``'s Huber cost for each current
+    point that has none (so that losing correspondences is no gain)."""
+    inliers: int
+    """Current points with a geometric correspondence."""
+    sq_geometric: float
+    """Sum of their squared point-to-plane residuals, m^2."""
+
+
+def _normal_equations(ref: _RefFrame, pts: np.ndarray, inten: np.ndarray, T: np.ndarray,
+                      max_depth_diff: float, w_photo: float, huber: float) -> _System:  # fmt: skip
+    """The IRLS Gauss-Newton system at motion ``T`` (module docstring) over the current points
+    pts [M,3] with intensities inten [M]."""
+    cam = ref.camera
+    h, w = ref.depth.shape
+    q = pts @ T[:3, :3].T + T[:3, 3]
+    z = q[:, 2]
+    front = z > 1e-6
+    zs = np.where(front, z, 1.0)
+    u = cam.fx * q[:, 0] / zs + cam.cx  # continuous pixel coordinates (centres at +0.5)
+    v = cam.fy * q[:, 1] / zs + cam.cy
+    iu, iv = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+    inside = front & (iu >= 1) & (iu < w - 1) & (iv >= 1) & (iv < h - 1)
+    iu, iv = np.where(inside, iu, 0), np.where(inside, iv, 0)
+    d0 = ref.depth[iv, iu]
+    n0 = ref.normals[iv, iu]
+    ok = inside & (d0 > 0) & (np.abs(z - d0) <= max_depth_diff) & (np.abs(n0).sum(-1) > 0)
+    q, n0, z, u, v = q[ok], n0[ok], z[ok], u[ok], v[ok]
+    r_g = (n0 * (q - ref.points[iv[ok], iu[ok]])).sum(-1)
+    J_g = np.concatenate([n0, np.cross(q, n0)], -1)  # [M,6]
+    H6, g = _accumulate(J_g, r_g, huber)
+    n_in = int(ok.sum())
+    sq = float((r_g**2).sum())
+    cost = _huber_cost(r_g, huber) + (len(pts) - n_in) * _huber_cost(
+        np.array([max_depth_diff]), huber
+    )
+    if w_photo > 0 and n_in:
+        # bilinear reference intensity and gradients at (u, v); samples are at pixel centres
+        su, sv = u - 0.5, v - 0.5
+        x0 = np.clip(np.floor(su).astype(np.int64), 0, w - 2)
+        y0 = np.clip(np.floor(sv).astype(np.int64), 0, h - 2)
+        ax, ay = np.clip(su - x0, 0, 1), np.clip(sv - y0, 0, 1)
+
+        def bilinear(img: np.ndarray) -> np.ndarray:
+            return ((1 - ay) * ((1 - ax) * img[y0, x0] + ax * img[y0, x0 + 1])
+                    + ay * ((1 - ax) * img[y0 + 1, x0] + ax * img[y0 + 1, x0 + 1]))  # fmt: skip
+
+        r_p = w_photo * (bilinear(ref.intensity) - inten[ok])
+        gx, gy = w_photo * bilinear(ref.gx), w_photo * bilinear(ref.gy)
+        fx, fy = cam.fx / z, cam.fy / z
+        dq = np.stack([gx * fx, gy * fy, -(gx * fx * q[:, 0] + gy * fy * q[:, 1]) / z], -1)
+        J_p = np.concatenate([dq, np.cross(q, dq)], -1)
+        Hp, gp = _accumulate(J_p, r_p, huber)
+        H6, g = H6 + Hp, g + gp
+        cost += _huber_cost(r_p, huber)
+    return _System(H6, g, cost, n_in, sq)
+
+
+def _huber_cost(r: np.ndarray, huber: float) -> float:
+    """sum of Huber's loss: r^2 / 2 within ``huber``, huber (|r| - huber / 2) beyond."""
+    a = np.abs(r)
+    return float(np.where(a <= huber, 0.5 * a**2, huber * (a - 0.5 * huber)).sum())
+
+
+def _accumulate(J: np.ndarray, r: np.ndarray, huber: float) -> tuple[np.ndarray, np.ndarray]:
+    """(J^T W J [6,6], J^T W r [6]) with Huber IRLS weights W = min(1, huber / |r|)."""
+    wgt = np.minimum(1.0, huber / np.maximum(np.abs(r), 1e-12))
+    Jw = J * wgt[:, None]
+    return Jw.T @ J, Jw.T @ r
+
+
+def _se3_exp(xi: np.ndarray) -> np.ndarray:
+    """[4,4] exp of xi = (v, omega) [6] (translation first), float64."""
+    v, w = xi[:3], xi[3:]
+    th = float(np.linalg.norm(w))
+    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    if th < 1e-10:
+        R, V = np.eye(3) + K, np.eye(3) + 0.5 * K
+    else:
+        a, b = np.sin(th) / th, (1 - np.cos(th)) / th**2
+        c = (1 - a) / th**2
+        R = np.eye(3) + a * K + b * K @ K
+        V = np.eye(3) + b * K + c * K @ K
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, V @ v
+    return T
