@@ -17,6 +17,7 @@ from gsg_core.mapping.tracking import (
     pose_error,
     refine_pose,
 )
+from gsg_core.mapping.tracking_config import TrackingResult
 from gsg_core.types import Camera, Frame, PoseSource
 
 CAM = ds.SMALL_CAMERA
@@ -358,3 +359,117 @@ def test_bad_tracking_settings_name_the_key():
         TrackingConfig(downsample=-1)
     with pytest.raises(ConfigError, match="tracking.jacobian_every"):
         TrackingConfig(jacobian_every=0)
+
+
+def _raycast_frame(i: int, pose: np.ndarray, source_pose=None, source=PoseSource.NONE) -> Frame:
+    """An exact ray-cast RGB-D frame of the small scene (96x72) seen from ``pose``."""
+    rgb, depth, _ = ds.raycast([ds.BOX1, ds.BOX2], pose)
+    return Frame(index=i, timestamp=i * 0.1, rgb=(rgb * 255).round().astype(np.uint8),
+                 depth=depth, camera=ds.CAMERA, pose=source_pose,
+                 pose_source=source)  # fmt: skip
+
+
+def _stub_refinement(monkeypatch, losses: dict[int, float], refined_pose):
+    """Replace the rendering parts of the Tracker: refine_pose returns ``refined_pose(k, init)``
+    with final loss ``losses[k]`` for frame k, and compare_poses prefers the first candidate."""
+    from gsg_core.mapping import tracking
+    from gsg_core.mapping.tracking_config import TrackingResult
+
+    calls = {"k": 0}
+
+    def refine(renderer, g, camera, rgb, depth, init, cfg):
+        k = calls["k"]
+        calls["k"] += 1
+        pose = refined_pose(k, init)
+        return TrackingResult(pose, init, 5, True, 0.1, losses[k], 1.0, True, 0.0)
+
+    monkeypatch.setattr(tracking, "refine_pose", refine)
+    monkeypatch.setattr(tracking, "compare_poses", lambda *a, **k: list(range(len(a[5]))))
+
+
+def test_a_lost_frame_is_named_and_takes_the_frame_odometry_pose(monkeypatch, caplog):
+    """Frame 5's error is 10x the median of the frames before: it is lost, logged by number, and
+    its pose is the frame-to-frame odometry chained from frame 4 (within 2 mm of the truth),
+    not the refinement's (10 cm off)."""
+    step = ds.perturb(np.eye(4), 0.02, 1.0, seed=6)
+    truth = [ds.true_pose()]
+    for _ in range(6):
+        truth.append(truth[-1] @ step)
+    losses = {k: 0.01 + 0.001 * (k % 2) for k in range(6)}
+    losses[4] = 0.1  # frame 5 is the 5th refined frame (frame 0 starts the map)
+    wrong = ds.perturb(truth[5], 0.10, 0.0, seed=7)
+    _stub_refinement(monkeypatch, losses, lambda k, init: wrong if k == 4 else truth[k + 1])
+    tr = Tracker(None, TrackingConfig())
+    room = ds.map_gaussians([], step=0.5)
+    tr.track(_raycast_frame(0, truth[0]), room.select(torch.zeros(0, dtype=torch.long)))
+    tr.refined[-1] = truth[0]  # the map frame is the true one
+    with caplog.at_level("WARNING", logger="gsg_core.mapping.tracking"):
+        poses = [tr.track(_raycast_frame(i, truth[i]), room) for i in range(1, 7)]
+    lost = [r.lost for r in tr.results]
+    assert lost == [False, False, False, False, True, False]
+    assert "frame 5: tracking lost (error 0.1000 > 3 x the recent median" in caplog.text
+    assert "frame-to-frame odometry" in caplog.text
+    assert tr.results[4].start == "odometry" and not tr.results[4].refined
+    assert pose_error(poses[4], truth[5])[0] < 2e-3
+    # the lost frame's loss does not enter the median: frame 6 at the old level is not lost
+    assert not tr.results[5].lost
+
+
+def test_a_frame_without_explained_pixels_is_lost(renderer, room, caplog):
+    tr = Tracker(renderer, TrackingConfig(frame_odometry=False))
+    f = _frame(3, None, PoseSource.NONE)  # all-zero depth: nothing to refine against
+    with caplog.at_level("WARNING", logger="gsg_core.mapping.tracking"):
+        pose = tr.track(f, room)
+    assert "frame 3: tracking lost (fewer than 200 pixels" in caplog.text
+    assert tr.results[-1].lost and np.array_equal(pose, np.eye(4))
+
+
+@pytest.mark.slow
+def test_the_source_pose_is_kept_when_it_explains_the_frame_better(renderer, room, monkeypatch):
+    """Odometry source: a refinement that ends 3 cm off the truth is replaced by the exact source
+    pose; a refinement that ends at the truth replaces a source pose 3 cm off."""
+    gt = ds.true_pose()
+    rgb, depth = ds.render_obs(renderer, room, gt, CAM)
+    off = ds.perturb(gt, 0.03, 1.0, seed=8)
+    for source, refined, kept in ((gt, off, True), (off, gt, False)):
+        from gsg_core.mapping import tracking
+
+        monkeypatch.setattr(
+            tracking, "refine_pose",
+            lambda *a, refined=refined, **k: TrackingResult(refined, a[5], 5, True, 0.1, 0.05,
+                                                            1.0, True, 0.0),
+        )  # fmt: skip
+        tr = Tracker(renderer, TrackingConfig(frame_odometry=False))
+        frame = Frame(index=0, timestamp=0.0, rgb=np.zeros((CAM.height, CAM.width, 3), np.uint8),
+                      depth=np.zeros((CAM.height, CAM.width), np.float32), camera=CAM,
+                      pose=source, pose_source=PoseSource.ODOMETRY)  # fmt: skip
+        pose = tr.track(frame, room, rgb, depth)
+        assert tr.results[-1].kept_input is kept
+        assert np.array_equal(pose, gt)
+
+
+@pytest.mark.slow
+def test_the_pyramid_converges_from_an_error_the_single_level_cannot(renderer, room):
+    """From 25 cm / 8 degrees off, the 64x48 level alone finds no acceptable correction; the
+    16x12 and 32x24 levels bring it within the finest level's reach."""
+    gt = ds.true_pose()
+    rgb, depth = ds.render_obs(renderer, room, gt, CAM)
+    init = ds.perturb(gt, 0.25, 8.0, seed=1)
+    kw = dict(downsample=1, pyramid_min_width=16, max_correction_translation=0.5,
+              max_correction_rotation=0.5)  # fmt: skip
+    single = refine_pose(renderer, room, CAM, rgb, depth, init, TrackingConfig(pyramid_levels=0, **kw))
+    pyramid = refine_pose(renderer, room, CAM, rgb, depth, init, TrackingConfig(pyramid_levels=2, **kw))
+    assert pose_error(single.pose, gt)[0] > 0.2
+    t, r = pose_error(pyramid.pose, gt)
+    # (2.3 cm: the image-gradient stall of this coarse, untextured map, see the polish test)
+    assert pyramid.refined and t < 0.03 and r < np.deg2rad(0.2), f"{t * 100:.2f} cm"
+
+
+def test_pyramid_factors():
+    from gsg_core.mapping.pose_solver import pyramid_factors
+
+    assert pyramid_factors(320, TrackingConfig()) == [8, 4, 2]  # 40, 80, 160 px
+    assert pyramid_factors(640, TrackingConfig(pyramid_levels=1)) == [8, 4]
+    assert pyramid_factors(64, TrackingConfig(downsample=1, pyramid_min_width=16)) == [4, 2, 1]
+    assert pyramid_factors(64, TrackingConfig(downsample=1)) == [1]  # 32 px < 40 px
+    assert pyramid_factors(320, TrackingConfig(pyramid_levels=0)) == [2]

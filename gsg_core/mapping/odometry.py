@@ -62,7 +62,7 @@ def rgbd_odometry(
     iterations: int = 10,
     max_depth_diff: float = 0.07,
     w_photo: float = 0.1,
-    huber: float = 0.02,
+    huber_min: float = 1e-4,
 ) -> OdometryResult:
     """The motion between two RGB-D frames of the same camera (module docstring).
 
@@ -73,7 +73,7 @@ def rgbd_odometry(
     coarsest the smallest that is at least ``coarsest_width`` px wide. ``iterations``: the most
     Gauss-Newton steps per level; ``max_depth_diff``: metres, the largest depth disagreement of a
     correspondence; ``w_photo``: metres per unit of intensity (0-1) of the photometric residual,
-    0 = geometry only; ``huber``: metres.
+    0 = geometry only; ``huber_min``: metres, the smallest Huber threshold.
     """
     H, W = camera.height, camera.width
     for name, a, shape in (("rgb_ref", rgb_ref, (H, W, 3)), ("depth_ref", depth_ref, (H, W)),
@@ -85,17 +85,19 @@ def rgbd_odometry(
     ref = _pyramid(rgb_ref, depth_ref, camera, factors)
     cur = _pyramid(rgb_cur, depth_cur, camera, factors)
     steps, fitness, rmse = 0, 0.0, float("nan")
-    args = (max_depth_diff, w_photo, huber)
+    args = (max_depth_diff, w_photo)
     for level_ref, level_cur in zip(ref, cur, strict=True):
         frame = _RefFrame.of(*level_ref)
         pts, inten = _current_points(*level_cur)
-        sys = _normal_equations(frame, pts, inten, T, *args)
+        # the Huber thresholds are set once per level, from the residuals at its start
+        sys = _normal_equations(frame, pts, inten, T, *args, huber_min)
+        sys = _normal_equations(frame, pts, inten, T, *args, sys.huber)
         for _ in range(iterations):
             if sys.inliers < 6:
                 break
             xi = np.linalg.solve(sys.H + 1e-9 * np.eye(6), -sys.g)
             for _halving in range(3):  # a step that raises the cost is halved, at most 3 times
-                new = _normal_equations(frame, pts, inten, _se3_exp(xi) @ T, *args)
+                new = _normal_equations(frame, pts, inten, _se3_exp(xi) @ T, *args, sys.huber)
                 if new.cost <= sys.cost:
                     break
                 xi = xi / 2
@@ -210,12 +212,20 @@ class _System(NamedTuple):
     """Current points with a geometric correspondence."""
     sq_geometric: float
     """Sum of their squared point-to-plane residuals, m^2."""
+    huber: tuple[float, float]
+    """The Huber thresholds of the geometric and the photometric residuals, metres."""
 
 
 def _normal_equations(ref: _RefFrame, pts: np.ndarray, inten: np.ndarray, T: np.ndarray,
-                      max_depth_diff: float, w_photo: float, huber: float) -> _System:  # fmt: skip
+                      max_depth_diff: float, w_photo: float,
+                      huber: float | tuple[float, float]) -> _System:  # fmt: skip
     """The IRLS Gauss-Newton system at motion ``T`` (module docstring) over the current points
-    pts [M,3] with intensities inten [M]."""
+    pts [M,3] with intensities inten [M].
+
+    huber: the (geometric, photometric) Huber thresholds, metres; a single number is the least
+    threshold, each then being 1.345 x the robust standard deviation 1.4826 x median |r| of its
+    residuals at ``T`` (the tail of occlusion edges and creases gets a bounded pull).
+    """
     cam = ref.camera
     h, w = ref.depth.shape
     q = pts @ T[:3, :3].T + T[:3, 3]
@@ -233,11 +243,12 @@ def _normal_equations(ref: _RefFrame, pts: np.ndarray, inten: np.ndarray, T: np.
     q, n0, z, u, v = q[ok], n0[ok], z[ok], u[ok], v[ok]
     r_g = (n0 * (q - ref.points[iv[ok], iu[ok]])).sum(-1)
     J_g = np.concatenate([n0, np.cross(q, n0)], -1)  # [M,6]
-    H6, g = _accumulate(J_g, r_g, huber)
+    h_g, h_p = huber if isinstance(huber, tuple) else (_robust_scale(r_g, huber), huber)
+    H6, g = _accumulate(J_g, r_g, h_g)
     n_in = int(ok.sum())
     sq = float((r_g**2).sum())
-    cost = _huber_cost(r_g, huber) + (len(pts) - n_in) * _huber_cost(
-        np.array([max_depth_diff]), huber
+    cost = _huber_cost(r_g, h_g) + (len(pts) - n_in) * _huber_cost(
+        np.array([max_depth_diff]), h_g
     )
     if w_photo > 0 and n_in:
         # bilinear reference intensity and gradients at (u, v); samples are at pixel centres
@@ -255,10 +266,19 @@ def _normal_equations(ref: _RefFrame, pts: np.ndarray, inten: np.ndarray, T: np.
         fx, fy = cam.fx / z, cam.fy / z
         dq = np.stack([gx * fx, gy * fy, -(gx * fx * q[:, 0] + gy * fy * q[:, 1]) / z], -1)
         J_p = np.concatenate([dq, np.cross(q, dq)], -1)
-        Hp, gp = _accumulate(J_p, r_p, huber)
+        if not isinstance(huber, tuple):
+            h_p = _robust_scale(r_p, huber)
+        Hp, gp = _accumulate(J_p, r_p, h_p)
         H6, g = H6 + Hp, g + gp
-        cost += _huber_cost(r_p, huber)
-    return _System(H6, g, cost, n_in, sq)
+        cost += _huber_cost(r_p, h_p)
+    return _System(H6, g, cost, n_in, sq, (h_g, h_p))
+
+
+def _robust_scale(r: np.ndarray, least: float) -> float:
+    """Huber threshold 1.345 x 1.4826 x median |r| of residuals r [M], at least ``least``."""
+    if len(r) == 0:
+        return least
+    return max(least, 1.345 * 1.4826 * float(np.median(np.abs(r))))
 
 
 def _huber_cost(r: np.ndarray, huber: float) -> float:
