@@ -188,18 +188,15 @@ def test_run_poses_come_from_the_tracker(renderer, monkeypatch) -> None:
     m.map_frame(frames[0], [], frames[0].pose)
     calls = []
 
-    class Result:
-        def __init__(self, pose):
-            self.pose = pose
-
     def fake_refine(r, gaussians, camera, rgb, depth, init_pose, cfg):
         calls.append((r, len(gaussians), init_pose.copy(), tuple(rgb.shape)))
         out = init_pose.copy()
         out[0, 3] += 1.0
-        return Result(out)
+        return tracking.TrackingResult(out, init_pose, 1, True, 0.1, 0.1, 1.0, True, 0.0)
 
     monkeypatch.setattr(tracking, "refine_pose", fake_refine)
-    tracker = Tracker(renderer, TrackingConfig())
+    # (frame-to-frame odometry and the never-worse comparison would render: off here)
+    tracker = Tracker(renderer, TrackingConfig(frame_odometry=False, keep_better_input=False))
     gt = frames[1]
     assert np.array_equal(tracker.track(gt, m.state.gaussians), gt.pose) and not calls  # as given
     odo = dataclasses.replace(frames[2], pose_source=PoseSource.ODOMETRY)

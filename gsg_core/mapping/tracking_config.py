@@ -26,8 +26,10 @@ class TrackingConfig:
     """Maximum optimisation steps per frame (Gauss-Newton usually stops after 5-8)."""
     silhouette_threshold: float = 0.99
     """Only pixels with rendered silhouette above this enter the tracking loss."""
-    w_color: float = 0.5
-    """Weight of the colour L1 term."""
+    w_color: float = 0.1
+    """Weight of the colour L1 term (summed over the three channels, per unit of intensity; depth
+    is per metre). Real sensors' colour changes with exposure and is misregistered with depth:
+    7-Scenes, 50 frames, no poses: ATE 0.88 cm at 0.1, 1.93 cm at 0.5 (docs/benchmarks.md)."""
     w_depth: float = 1.0
     """Weight of the depth L1 term."""
     lr_translation: float = 0.002
@@ -81,10 +83,12 @@ class TrackingConfig:
     odometry_init: Literal["source", "relative"] = "source"
     """Initial pose with odometry: the source's pose as given, or its motion since the previous
     frame applied to the previous refined pose (removes drift accumulated before that frame)."""
-    pyramid_levels: int = 2
+    pyramid_levels: int = 0
     """Coarser levels refined before the finest one (``downsample``), each half the resolution of
     the next and starting from its pose; a level narrower than ``pyramid_min_width`` px is left
-    out; 0 = the finest level only."""
+    out; 0 = the finest level only. 2 widens the basin (the test room: 25 cm / 8 degrees), but
+    with odometry starts it did not change the 7-Scenes trajectory and cost 50 % more time (a
+    render costs about the same at every level: the work is per Gaussian)."""
     pyramid_min_width: int = 40
     """The narrowest pyramid level, pixels."""
     frame_odometry: bool = True
@@ -127,10 +131,10 @@ class TrackingConfig:
             raise ConfigError(
                 f"tracking.converge_patience must be >= 1, got {self.converge_patience}"
             )
-        for name in ("pyramid_levels", "pyramid_min_width", "odometry_width", "lost_window"):
-            if getattr(self, name) < (0 if name == "pyramid_levels" else 1):
-                raise ConfigError(f"tracking.{name} must be >= "
-                                  f"{0 if name == 'pyramid_levels' else 1}, got {getattr(self, name)}")  # fmt: skip
+        for name, least in (("pyramid_levels", 0), ("pyramid_min_width", 1),
+                            ("odometry_width", 1), ("lost_window", 1)):  # fmt: skip
+            if getattr(self, name) < least:
+                raise ConfigError(f"tracking.{name} must be >= {least}, got {getattr(self, name)}")
         if not 0.0 <= self.odometry_min_fitness <= 1.0:
             raise ConfigError(
                 f"tracking.odometry_min_fitness must be in [0, 1], got {self.odometry_min_fitness}"
