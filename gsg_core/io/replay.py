@@ -122,9 +122,10 @@ class LiveReplay(_Record):
         while nxt < len(self.frames):
             now = clock.now() - start
             newest = bisect.bisect_right(self.offsets, now) - 1
-            if newest < nxt:  # nothing waiting: wait for the next arrival
+            if newest < nxt:  # nothing waiting: wait for the next arrival (it has arrived
+                # after the sleep, whatever the rounding of clock times; later ones may have too)
                 clock.sleep(self.offsets[nxt] - now)
-                continue
+                newest = max(nxt, bisect.bisect_right(self.offsets, clock.now() - start) - 1)
             self.dropped.extend(f.index for f in self.frames[nxt:newest])
             nxt = newest + 1
             yield from self._hand_on(self.frames[newest], start + self.offsets[newest], clock)
