@@ -220,7 +220,8 @@ def test_bench_on_four_real_frames(redkitchen: Path, tmp_path: Path, capsys) -> 
     assert base["available"] and set(base["methods"]) == set(ob.METHODS)
     for m, v in base["methods"].items():
         poses = np.asarray(v["poses"])
-        np.testing.assert_allclose(poses[0], gt[0], atol=1e-6)  # chained from the first true pose
+        # chained from the first true pose (as the source gives it: re-orthonormalised)
+        np.testing.assert_allclose(poses[0], traj.true_poses[0], atol=1e-12)
         assert v["ate_all_frames"]["aligned_cm"] == pytest.approx(100 * _kabsch_ate(poses, gt),
                                                                   rel=1e-4, abs=1e-6), m  # fmt: skip
         assert v["ate_gsg_frames"]["aligned_cm"] == pytest.approx(
