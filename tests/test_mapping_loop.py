@@ -196,7 +196,7 @@ def test_run_poses_come_from_the_tracker(renderer, monkeypatch) -> None:
 
     monkeypatch.setattr(tracking, "refine_pose", fake_refine)
     # (frame-to-frame odometry and the never-worse comparison would render: off here)
-    tracker = Tracker(renderer, TrackingConfig(frame_odometry=False, keep_better_input=False))
+    tracker = Tracker(renderer, TrackingConfig(frame_odometry="off", keep_better_input=False))
     gt = frames[1]
     assert np.array_equal(tracker.track(gt, m.state.gaussians), gt.pose) and not calls  # as given
     odo = dataclasses.replace(frames[2], pose_source=PoseSource.ODOMETRY)

@@ -421,7 +421,7 @@ def test_a_lost_frame_is_named_and_takes_the_frame_odometry_pose(monkeypatch, ca
 
 
 def test_a_frame_without_explained_pixels_is_lost(renderer, room, caplog):
-    tr = Tracker(renderer, TrackingConfig(frame_odometry=False))
+    tr = Tracker(renderer, TrackingConfig(frame_odometry="off"))
     f = _frame(3, None, PoseSource.NONE)  # all-zero depth: nothing to refine against
     with caplog.at_level("WARNING", logger="gsg_core.mapping.tracking"):
         pose = tr.track(f, room)
@@ -444,7 +444,7 @@ def test_the_source_pose_is_kept_when_it_explains_the_frame_better(renderer, roo
             lambda *a, refined=refined, **k: TrackingResult(refined, a[5], 5, True, 0.1, 0.05,
                                                             1.0, True, 0.0),
         )  # fmt: skip
-        tr = Tracker(renderer, TrackingConfig(frame_odometry=False))
+        tr = Tracker(renderer, TrackingConfig(frame_odometry="off"))
         frame = Frame(index=0, timestamp=0.0, rgb=np.zeros((CAM.height, CAM.width, 3), np.uint8),
                       depth=np.zeros((CAM.height, CAM.width), np.float32), camera=CAM,
                       pose=source, pose_source=PoseSource.ODOMETRY)  # fmt: skip

@@ -11,8 +11,9 @@ disabled, or the map is empty, and records the pose for the next frame.
   relative``, the odometry's motion since the previous frame applied to the previous pose);
 - ``odometry``: frame-to-frame RGB-D odometry (:func:`gsg_core.mapping.odometry.rgbd_odometry`,
   finest level ``odometry_width`` px, started from the constant-velocity motion) between the
-  previous frame and this one, chained from the previous frame's pose, when ``frame_odometry`` is
-  on and its fitness is at least ``odometry_min_fitness``;
+  previous frame and this one, chained from the previous frame's pose, when its fitness is at
+  least ``odometry_min_fitness``; by ``frame_odometry``: ``unposed`` (default) only for frames
+  without a source pose, ``always``, or ``off``;
 - ``constant_velocity``: ``T_k = T_{k-1} (T_{k-2}^{-1} T_{k-1})`` from the previous poses
   (:func:`constant_velocity_guess`); the identity for the first frame of an unposed stream (it
   defines the map frame).
@@ -28,8 +29,9 @@ exceeds ``lost_factor`` x the median final error of the last ``lost_window`` fra
 lost (from the third such frame on: a view the map explains several times worse than its
 neighbours is a wrong minimum or an unmapped place). A lost frame is logged as a warning
 (``frame K: tracking lost (reason)``), gets ``lost`` and ``refined = False`` in its
-:class:`TrackingResult`, and takes the frame-to-frame odometry's pose chained from the previous
-pose (else its initial pose) instead of a pose the map explained badly.
+:class:`TrackingResult`, and takes, instead of a pose the map explained badly, the source's pose
+where it has one, else the frame-to-frame odometry's pose chained from the previous pose, else
+its initial pose.
 
 **Never worse than the input**: with an odometry source and ``keep_better_input``, the source's
 pose and the refined pose are compared by :func:`compare_poses` at the finest level; the source's
@@ -130,7 +132,7 @@ class Tracker:
         """This frame's pose by frame-to-frame odometry from the previous frame and pose; None
         without a previous frame, with a camera change, or below ``odometry_min_fitness``."""
         prev = self._prev_frame
-        if not self.cfg.frame_odometry or prev is None or not self.refined:
+        if prev is None or not self.refined:
             return None
         if prev.camera != frame.camera:
             return None
@@ -152,7 +154,9 @@ class Tracker:
         src = self._source_pose(frame)
         if src is not None:
             out.append(("source", src))
-        odo = self._frame_odometry(frame)
+        mode = self.cfg.frame_odometry
+        use_odometry = mode == "always" or (mode == "unposed" and src is None)
+        odo = self._frame_odometry(frame) if use_odometry else None
         if odo is not None:
             out.append(("odometry", odo))
         if src is None or odo is None:
@@ -205,10 +209,12 @@ class Tracker:
         res = replace(refine_pose(self.renderer, gaussians, cam, rgb, depth, init, cfg), start=name)
         reason = self._lost_reason(res)
         if reason is not None:
-            odo = dict(cands).get("odometry")
-            fallback = odo if odo is not None else init
+            by_name = dict(cands)
+            fell_back = next((n for n in ("source", "odometry") if n in by_name), name)
+            fallback = by_name.get(fell_back, init)
+            what = {"source": "the source", "odometry": "frame-to-frame odometry"}
             log.warning("frame %d: tracking lost (%s); pose from %s", frame.index, reason,
-                        "frame-to-frame odometry" if odo is not None else f"the {name} guess")  # fmt: skip
+                        what.get(fell_back, f"the {name} guess"))  # fmt: skip
             res = replace(res, pose=fallback, refined=False, lost=True)
         else:
             self._good_losses = [*self._good_losses, res.final_loss][-cfg.lost_window:]

@@ -91,9 +91,13 @@ class TrackingConfig:
     render costs about the same at every level: the work is per Gaussian)."""
     pyramid_min_width: int = 40
     """The narrowest pyramid level, pixels."""
-    frame_odometry: bool = True
-    """Also start from frame-to-frame RGB-D odometry between the previous frame and this one
-    (gsg_core.mapping.odometry), chained from the previous frame's pose."""
+    frame_odometry: Literal["unposed", "always", "off"] = "unposed"
+    """When frame-to-frame RGB-D odometry between the previous frame and this one
+    (gsg_core.mapping.odometry), chained from the previous frame's pose, is a start candidate and
+    the pose of a lost frame: ``unposed`` for frames the source gives no pose (a source's own
+    odometry is the start, and the fallback, where it has one: on the synthetic drift scenes of
+    ``gsg bench dynamic`` adding the frame odometry as a candidate there raised the refined error
+    from 0.47 to 6.5 cm); ``always`` for every frame; ``off`` never."""
     odometry_width: int = 80
     """Width of the finest level of the frame-to-frame odometry, pixels (the coarsest is 40 px)."""
     odometry_min_fitness: float = 0.3
@@ -139,6 +143,9 @@ class TrackingConfig:
             raise ConfigError(
                 f"tracking.odometry_min_fitness must be in [0, 1], got {self.odometry_min_fitness}"
             )
+        if self.frame_odometry not in ("unposed", "always", "off"):
+            raise ConfigError("tracking.frame_odometry must be unposed, always or off, got "
+                              f"{self.frame_odometry!r}")  # fmt: skip
         if np.isnan(self.lost_factor):
             raise ConfigError("tracking.lost_factor must be a number (<= 0 disables), got nan")
         if np.isnan(self.outlier_factor):
