@@ -547,12 +547,11 @@ def test_numba_is_made_thread_safe_before_a_live_run():
 
     if not any(importlib.util.find_spec(f"numba.np.ufunc.{m}pool") for m in ("tbb", "omp")):
         pytest.skip("numba has no tbb or omp layer here")
-    try:
-        import numba.np.ufunc.tbbpool  # noqa: F401
-
-        want = "tbb"
-    except ImportError:
-        want = "omp"
+    # whether tbb loads is asked of a fresh process too (this one may hold a libtbb that another
+    # package loaded, which a fresh process lacks)
+    probe = subprocess.run([sys.executable, "-c", "import numba.np.ufunc.tbbpool"], env=env,
+                           capture_output=True, timeout=120)  # fmt: skip
+    want = "tbb" if probe.returncode == 0 else "omp"
     assert out == ["True", want, "PASSIVE"]
 
 
