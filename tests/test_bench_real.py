@@ -187,7 +187,8 @@ def _kabsch_ate(est: np.ndarray, gt: np.ndarray) -> float:
 
 @pytest.mark.slow
 def test_bench_on_four_real_frames(redkitchen: Path, tmp_path: Path, capsys) -> None:
-    pytest.importorskip("open3d")
+    """gsg's part always; the Open3D baseline's where the odometry extra is installed (else the
+    report must say why it is missing)."""
     from gsg_core.cli.main import main
 
     argv = ["bench", "real", "--data", str(redkitchen), "--frames", "4", "--resolutions",
@@ -217,6 +218,9 @@ def test_bench_on_four_real_frames(redkitchen: Path, tmp_path: Path, capsys) -> 
     unaligned = np.linalg.norm(moved[:, :3, 3] - gt[[0, 1, 3], :3, 3], axis=1)
     assert ate["unaligned_cm"] == pytest.approx(100 * np.sqrt((unaligned**2).mean()), rel=1e-4)
     base = r["baseline"]
+    if ob.load_open3d()[0] is None:
+        assert not base["available"] and base["reason"], base
+        return
     assert base["available"] and set(base["methods"]) == set(ob.METHODS)
     for m, v in base["methods"].items():
         poses = np.asarray(v["poses"])
