@@ -28,8 +28,11 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+import torch
 
 from gsg_core.errors import ShapeError
+from gsg_core.geometry import se3_exp, unproject_depth
+from gsg_core.mapping.pose_solver import downsample_observation
 from gsg_core.types import Camera
 
 
@@ -97,13 +100,13 @@ def rgbd_odometry(
                 break
             xi = np.linalg.solve(sys.H + 1e-9 * np.eye(6), -sys.g)
             for _halving in range(3):  # a step that raises the cost is halved, at most 3 times
-                new = _normal_equations(frame, pts, inten, _se3_exp(xi) @ T, *args, sys.huber)
+                new = _normal_equations(frame, pts, inten, _exp(xi) @ T, *args, sys.huber)
                 if new.cost <= sys.cost:
                     break
                 xi = xi / 2
             else:
                 break
-            T, sys = _se3_exp(xi) @ T, new
+            T, sys = _exp(xi) @ T, new
             steps += 1
             if np.linalg.norm(xi[:3]) < 1e-5 and np.linalg.norm(xi[3:]) < 1e-5:
                 break
@@ -125,31 +128,26 @@ def _level_factors(width: int, finest_width: int, coarsest_width: int) -> list[i
 
 
 def _pyramid(rgb: np.ndarray, depth: np.ndarray, camera: Camera, factors: list[int]):
-    """[(camera, intensity [h,w] float64 in [0,1], depth [h,w] float64)] per factor: block means;
-    a depth block that is not entirely valid or spans more than max(1 cm, 2 %) of its depth is 0."""
+    """[(camera, intensity [h,w] float64 in [0,1], depth [h,w] float64)] per factor: the block
+    reduction of :func:`~gsg_core.mapping.pose_solver.downsample_observation` (block means; a
+    depth block that is not entirely valid or spans more than max(1 cm, 2 %) of its depth is 0)."""
     c = np.asarray(rgb, dtype=np.float64)
     if np.issubdtype(np.asarray(rgb).dtype, np.integer):
         c = c / 255.0
-    gray = c @ np.array([0.299, 0.587, 0.114])
-    d = np.asarray(depth, dtype=np.float64)
+    c_t = torch.from_numpy(np.ascontiguousarray(c))
+    d_t = torch.from_numpy(np.asarray(depth, dtype=np.float64))
+    gray = torch.tensor([0.299, 0.587, 0.114], dtype=torch.float64)
     out = []
     for k in factors:
-        h, w = camera.height // k, camera.width // k
-        g = gray[: h * k, : w * k].reshape(h, k, w, k).mean((1, 3))
-        b = d[: h * k, : w * k].reshape(h, k, w, k).transpose(0, 2, 1, 3).reshape(h, w, k * k)
-        lo, hi, mean = b.min(-1), b.max(-1), b.mean(-1)
-        ok = (lo > 0) & (hi - lo <= np.maximum(0.02 * mean, 0.01))
-        cam = Camera(camera.fx / k, camera.fy / k, camera.cx / k, camera.cy / k, w, h)
-        out.append((cam, g, np.where(ok, mean, 0.0)))
+        cam, ck, dk = downsample_observation(camera, c_t, d_t, k)
+        out.append((cam, (ck @ gray).numpy(), dk.numpy()))
     return out
 
 
 def _backproject(camera: Camera, depth: np.ndarray) -> np.ndarray:
     """[h,w,3] camera-frame points of a depth image (pixel centres at +0.5)."""
-    h, w = depth.shape
-    u = (np.arange(w) + 0.5 - camera.cx) / camera.fx
-    v = (np.arange(h) + 0.5 - camera.cy) / camera.fy
-    return np.stack([u[None, :] * depth, v[:, None] * depth, depth], -1)
+    pts = unproject_depth(torch.from_numpy(depth), camera.fx, camera.fy, camera.cx, camera.cy)
+    return pts.numpy()
 
 
 @dataclass(frozen=True)
@@ -294,18 +292,6 @@ def _accumulate(J: np.ndarray, r: np.ndarray, huber: float) -> tuple[np.ndarray,
     return Jw.T @ J, Jw.T @ r
 
 
-def _se3_exp(xi: np.ndarray) -> np.ndarray:
-    """[4,4] exp of xi = (v, omega) [6] (translation first), float64."""
-    v, w = xi[:3], xi[3:]
-    th = float(np.linalg.norm(w))
-    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-    if th < 1e-10:
-        R, V = np.eye(3) + K, np.eye(3) + 0.5 * K
-    else:
-        a, b = np.sin(th) / th, (1 - np.cos(th)) / th**2
-        c = (1 - a) / th**2
-        R = np.eye(3) + a * K + b * K @ K
-        V = np.eye(3) + b * K + c * K @ K
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, V @ v
-    return T
+def _exp(xi: np.ndarray) -> np.ndarray:
+    """[4,4] float64 exp of xi = (v, omega) [6] (translation first; geometry.se3_exp)."""
+    return se3_exp(torch.from_numpy(xi)).numpy()
