@@ -22,7 +22,6 @@ Open3D is an optional dependency (the ``odometry`` extra, ``open3d-cpu``); it li
 
 from __future__ import annotations
 
-import ctypes
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -31,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from gsg_core.libusb import LibusbMissing, import_with_libusb
 from gsg_core.types import Frame
 
 METHODS = ("color", "hybrid", "icp_point_to_plane")
@@ -72,29 +72,17 @@ class BaselineTrajectory:
 
 def load_open3d() -> tuple[ModuleType | None, str]:
     """(open3d, "") or (None, why it cannot be used). Without a system libusb-1.0 the copy of
-    the ``libusb-package`` wheel is loaded with global symbols before importing again."""
+    the ``libusb-package`` wheel is loaded with global symbols before importing again
+    (:func:`gsg_core.libusb.import_with_libusb`)."""
     try:
-        import open3d
-
-        return open3d, ""
+        return import_with_libusb("open3d"), ""
+    except LibusbMissing as exc:
+        return None, (f"open3d needs libusb-1.0 ({exc.first}) and the libusb-package fallback "
+                      f"failed ({exc.fallback}); apt-get install libusb-1.0-0 or {INSTALL_HINT}")  # fmt: skip
     except ImportError as exc:
-        first = exc
+        return None, f"open3d is not installed or failed to import ({exc}); {INSTALL_HINT}"
     except OSError as exc:  # a broken shared library
         return None, f"open3d failed to load: {exc}"
-    if "libusb" not in str(first):
-        return None, f"open3d is not installed or failed to import ({first}); {INSTALL_HINT}"
-    try:
-        import libusb_package
-
-        path = libusb_package.get_library_path()
-        if path is None:
-            raise ImportError("libusb-package ships no library for this platform")
-        ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
-        import open3d
-    except (ImportError, OSError) as exc:
-        return None, (f"open3d needs libusb-1.0 ({first}) and the libusb-package fallback "
-                      f"failed ({exc}); apt-get install libusb-1.0-0 or {INSTALL_HINT}")  # fmt: skip
-    return open3d, ""
 
 
 def _intrinsic(o3d: ModuleType, frame: Frame) -> Any:
