@@ -244,6 +244,13 @@ def rotation_angle_np(R: np.ndarray) -> float:
     return float(np.arctan2(np.linalg.norm(w) / 2, (np.trace(R) - 1) / 2))
 
 
+def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(distance between the camera centres, metres; angle of the relative rotation, radians) of
+    two [4,4] camera-to-world poses."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.linalg.norm(b[:3, 3] - a[:3, 3])), rotation_angle_np(a[:3, :3].T @ b[:3, :3])
+
+
 def relative_pose_errors(
     est: np.ndarray, gt: np.ndarray, delta: int = 1
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from gsg_core.errors import MapFormatError, ShapeError
-from gsg_core.geometry import rotation_angle_np
+from gsg_core.geometry import pose_error
 from gsg_core.types import Camera
 
 
@@ -88,9 +88,8 @@ def view_overlap(points_w: np.ndarray, pose: np.ndarray, camera: Camera) -> floa
 def pose_change(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     """(distance between the camera centres, metres; angle of the relative rotation, degrees)
     of two [4,4] camera-to-world poses."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    dist = float(np.linalg.norm(b[:3, 3] - a[:3, 3]))
-    return dist, math.degrees(rotation_angle_np(a[:3, :3].T @ b[:3, :3]))
+    dist, angle = pose_error(a, b)
+    return dist, math.degrees(angle)
 
 
 @dataclass(frozen=True)

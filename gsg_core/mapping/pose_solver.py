@@ -75,19 +75,12 @@ import torch
 
 from gsg_core.errors import ShapeError
 from gsg_core.gaussians import Gaussians
-from gsg_core.geometry import invert_pose_np, se3_exp, so3_log_np
+from gsg_core.geometry import pose_error, se3_exp
 from gsg_core.mapping.tracking_config import TrackingConfig, TrackingResult
 from gsg_core.rendering import Renderer
 from gsg_core.types import Camera
 
 log = logging.getLogger(__name__)
-
-
-def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """(translation distance in metres, rotation angle in radians) between two poses."""
-    d = invert_pose_np(a) @ np.asarray(b, dtype=np.float64)
-    return float(np.linalg.norm(a[:3, 3] - b[:3, 3])), float(np.linalg.norm(so3_log_np(d[:3, :3])))
-
 
 
 def tracking_mask(
