@@ -143,6 +143,9 @@ class TrackingConfig:
             raise ConfigError(
                 f"tracking.odometry_min_fitness must be in [0, 1], got {self.odometry_min_fitness}"
             )
+        if self.frame_odometry not in ("unposed", "always", "off"):
+            raise ConfigError("tracking.frame_odometry must be unposed, always or off, got "
+                              f"{self.frame_odometry!r}")  # fmt: skip
         if np.isnan(self.lost_factor):
             raise ConfigError("tracking.lost_factor must be a number (<= 0 disables), got nan")
         if np.isnan(self.outlier_factor):
