@@ -235,3 +235,22 @@ def test_bench_on_four_real_frames(redkitchen: Path, tmp_path: Path, capsys) -> 
     assert base["best"] == best
     assert base["gsg_over_best_ate"] == pytest.approx(
         ate["aligned_cm"] / base["methods"][best]["ate_gsg_frames"]["aligned_cm"])
+
+
+def test_bench_refuses_an_out_folder_it_did_not_write(tmp_path: Path, capsys) -> None:
+    """A folder in --out where a map would go that is not a gsg map is refused before any work,
+    and left as it was."""
+    from gsg_core.cli.main import main
+
+    data = tmp_path / "data"
+    data.mkdir()
+    out = tmp_path / "out"
+    (out / "80x60-tracked").mkdir(parents=True)
+    (out / "80x60-tracked" / "notes.txt").write_text("mine")
+    code = main(["bench", "real", "--data", str(data), "--frames", "3", "--resolutions", "80x60",
+                 "--out", str(out), "--json"])  # fmt: skip
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "80x60-tracked: refusing to write there" in err
+    assert (out / "80x60-tracked" / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in out.iterdir()) == ["80x60-tracked"]

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from gsg_core.errors import ConfigError, ShapeError
+from gsg_core.io.outputs import check_output
 from gsg_core.io.replay import Clock, FrameTiming, LiveReplay, TimedSource, WallClock
 from gsg_core.run import peak_rss_mb
 from gsg_core.types import Frame
@@ -274,6 +275,11 @@ def live_report(run: GsgRun) -> dict[str, Any]:
 # the bench
 
 
+def _map_dir(root: Path, size: tuple[int, int], run: str) -> Path:
+    """Where the map of ``run`` (true, tracked, live) at ``size`` (w, h) is kept."""
+    return root / f"{size[0]}x{size[1]}-{run}"
+
+
 def parse_resolutions(text: str) -> list[tuple[int, int]]:
     """``"640x480,320x240"`` -> [(640, 480), (320, 240)]; ConfigError naming a bad item."""
     out = []
@@ -302,12 +308,12 @@ def _one_resolution(size: tuple[int, int], base: list[str], extra: list[str], ro
     rep: dict[str, Any] = {}
     cfg_true = _load(config_path, [*res, "source.poses=ground_truth", *extra])
     log.info("%s: mapping with true poses", name)
-    run_t = map_timed(cfg_true, root / f"{name}-true")
+    run_t = map_timed(cfg_true, _map_dir(root, size, "true"))
     recon_t = reconstruction(run_t, train_every, False)
     rep["true_poses"] = {**run_summary(run_t), "reconstruction": recon_t}
     cfg_trk = _load(config_path, [*res, "source.poses=none", *extra])
     log.info("%s: mapping with tracked poses", name)
-    run_p = map_timed(cfg_trk, root / f"{name}-tracked")
+    run_p = map_timed(cfg_trk, _map_dir(root, size, "tracked"))
     stamps, est, gt, _ = _trajectory(run_p.out)
     ate = ate_report(stamps, est, stamps, gt)
     recon_p = reconstruction(run_p, train_every, True)
@@ -326,7 +332,7 @@ def _one_resolution(size: tuple[int, int], base: list[str], extra: list[str], ro
         cfg_live = _load(config_path, [*res, "source.poses=none", *extra,
                                        "mapping.holdout_every=0", "mapping.final_iterations=0"])  # fmt: skip
         log.info("%s: live replay at %.3gx the recorded rate", name, live_speed)
-        run_l = map_timed(cfg_live, root / f"{name}-live", frames=frames, speed=live_speed)
+        run_l = map_timed(cfg_live, _map_dir(root, size, "live"), frames=frames, speed=live_speed)
         rep["live"] = {**live_report(run_l), "speed": live_speed}
     return rep
 
@@ -394,6 +400,10 @@ def bench_real(
         report["skipped"] = f"the data folder {data} is not there (give one with --data DIR)"
         return report
     root = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="gsg-bench-real-"))
+    runs = ("true", "tracked", "live") if live else ("true", "tracked")
+    for size in sizes:  # before any work: never replace what gsg did not write
+        for run in runs:
+            check_output(_map_dir(root, size, run), flag="--out")
     report["maps"] = str(root)
     base = ["source.type=sevenscenes", f"source.path={data}", f"source.end={frames}",
             "detector.type=none", "mapping.prefetch_frames=0",
